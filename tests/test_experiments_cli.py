@@ -11,10 +11,12 @@ import tarfile
 import pytest
 import torch
 
-from course_lib import checkpoints
+from course_lib import checkpoints, distributed
 from course_lib.checkpoints import ImportRefused, export_cache, import_cache
+from course_lib.experiments import NOTEBOOKS, experiment
 from course_lib.experiments import __main__ as command_line
 from course_lib.experiments import flow
+from course_lib.train import planning
 
 
 def small_settings(**changes):
@@ -129,3 +131,24 @@ def test_the_command_line_reports_a_refusal_in_one_line(tmp_path, monkeypatch, c
     assert checkpoints.main(["import", str(tmp_path / "junk.tar")]) == 1
     error = capsys.readouterr().err
     assert error.startswith("error: ") and error.count("\n") == 1 and "junk.tar" in error
+
+
+def planned_paths(module, processes: int, monkeypatch) -> list:
+    """The cache files ``module.train_all`` would write, as rank 0 of ``processes`` processes."""
+    with monkeypatch.context() as patch:
+        patch.setattr(distributed, "context",
+                      lambda device: (distributed.Context(processes, 0, 0), device))
+        with planning() as plan:
+            module.train_all(processes=processes, progress=False)
+    return [run["path"] for run in plan]
+
+
+@pytest.mark.parametrize("notebook", sorted(NOTEBOOKS))
+def test_each_notebook_lists_its_runs_and_two_processes_keep_their_cache_entries(
+        notebook, course_data, monkeypatch):
+    """Under torchrun each of N processes loads the notebook's batch / N, so the global batch
+    and with it every cache key are the notebook's: the same files as with one process."""
+    module = experiment(notebook)
+    one = planned_paths(module, 1, monkeypatch)
+    assert [path.name.split("-tiny-")[0] for path in one] == list(module.RUNS)
+    assert planned_paths(module, 2, monkeypatch) == one

@@ -13,7 +13,11 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-NOTEBOOKS = {"03": ("03_flownet", "course_lib.experiments.flow")}
+NOTEBOOKS = {
+    "01": ("01_cnn_basics", "course_lib.experiments.cnn"),
+    "03": ("03_flownet", "course_lib.experiments.flow"),
+    "09": ("09_object_detection", "course_lib.experiments.detection"),
+}
 """Notebook number -> (notebook name, module with ``RUNS`` and ``train_all``)."""
 
 __all__ = ["NOTEBOOKS", "experiment"]

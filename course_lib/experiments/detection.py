@@ -1,9 +1,13 @@
 """The object-detection experiments of notebook 09, each one function call.
 
-* :func:`detection_settings` holds the preset's sizes and epochs, shared by the notebook and
-  ``benchmarks/detection.py`` (so both find the same cached runs);
+* :func:`detection_settings` holds the preset's sizes and epochs, shared by the notebook,
+  ``benchmarks/detection.py`` and the command line (``python -m course_lib.experiments 09``),
+  so all three find the same cached runs;
+* :func:`detection_sets` renders the training, validation and test images;
+* :func:`build_detector` makes R-CNN, Fast R-CNN or Faster R-CNN (seeded);
 * :func:`train_detector` trains one model of :mod:`course_lib.models.detection` through
-  :func:`course_lib.train.fit` (cached in the class preset);
+  :func:`course_lib.train.fit` (cached in the class preset), :func:`train_named` one of the
+  three with the notebook's settings, and :func:`train_all` all three in the notebook's order;
 * :func:`evaluate_detector` runs it on a held-out set, one image at a time, and returns the
   detections, the mAP (:func:`course_lib.detection.mean_average_precision`) and the time per image;
 * :func:`anchor_coverage` measures which objects a set of anchors can match at all;
@@ -13,6 +17,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -21,14 +26,23 @@ import torch
 from torch.utils.data import DataLoader
 
 from course_lib import config
-from course_lib.datasets.detection_shapes import detection_collate
+from course_lib.datasets.detection_shapes import DetectionShapes, detection_collate
 from course_lib.detection.anchors import grid_anchors
 from course_lib.detection.boxes import box_iou
 from course_lib.detection.evaluation import mean_average_precision
-from course_lib.train import fit
+from course_lib.models.detection import RCNN, FastRCNN, FasterRCNN, default_windows
+from course_lib.train import History, fit
 
-__all__ = ["DetectionSettings", "detection_settings", "targets_of", "detection_loss", "train_detector", "DetectorResult", "evaluate_detector",
-           "anchor_coverage", "object_outcomes"]
+__all__ = ["DETECTORS", "RUNS", "DetectionSettings", "detection_settings", "detection_sets",
+           "build_detector", "targets_of", "detection_loss", "train_detector", "train_named",
+           "train_all", "DetectorResult", "evaluate_detector", "anchor_coverage",
+           "object_outcomes"]
+
+DETECTORS = {"R-CNN": "rcnn", "Fast R-CNN": "fast", "Faster R-CNN": "faster"}
+"""The three detectors in the notebook's order -> their key in ``DetectionSettings.epochs``."""
+
+RUNS = tuple(f"det09-{key}" for key in DETECTORS.values())
+"""Checkpoint names of the notebook's runs, in training order."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +56,8 @@ class DetectionSettings:
     epochs: dict  # {"rcnn": ..., "fast": ..., "faster": ...}
     rcnn_crop: int  # R-CNN warps every window to rcnn_crop x rcnn_crop pixels
     ratios: tuple = (0.5, 1.0, 2.0)  # anchor heights / widths
+    batch_size: int = 4  # global batch (all processes together)
+    seeds: tuple[int, int, int] = (0, 1, 2)  # training, validation, test images
 
     @property
     def anchor_sizes(self) -> tuple[int, ...]:
@@ -60,6 +76,29 @@ def detection_settings() -> DetectionSettings:
         rcnn_crop=config.choose(tiny=16, class_=32))
 
 
+def detection_sets(settings: DetectionSettings) -> tuple[DetectionShapes, ...]:
+    """The training, validation and test sets of DetectionShapes (square, ``image_size``)."""
+    size = (settings.image_size, settings.image_size)
+    return tuple(DetectionShapes(count, size, seed=seed) for count, seed in
+                 zip((settings.n_train, settings.n_val, settings.n_test), settings.seeds))
+
+
+def build_detector(name: str, settings: DetectionSettings,
+                   num_classes: int = len(DetectionShapes.classes)) -> torch.nn.Module:
+    """``"R-CNN"``, ``"Fast R-CNN"`` or ``"Faster R-CNN"``, initialised right after
+    ``config.seed_everything(0)`` (initial weights key the cache, so they must not depend on
+    what ran before). R-CNN and Fast R-CNN score ``default_windows``; Faster R-CNN its anchors."""
+    config.seed_everything(0)
+    if name == "R-CNN":
+        return RCNN(num_classes, default_windows(settings.image_size), crop=settings.rcnn_crop)
+    if name == "Fast R-CNN":
+        return FastRCNN(num_classes, default_windows(settings.image_size))
+    if name == "Faster R-CNN":
+        return FasterRCNN(num_classes, anchor_sizes=settings.anchor_sizes,
+                          aspect_ratios=settings.ratios)
+    raise ValueError(f"unknown detector {name!r}; expected one of {list(DETECTORS)}")
+
+
 def targets_of(batch: dict) -> list[dict]:
     """The list of per-image target dicts ``{"boxes", "labels"}`` of a collated batch."""
     return [{"boxes": boxes, "labels": labels}
@@ -72,23 +111,55 @@ def detection_loss(model: torch.nn.Module, batch: dict) -> torch.Tensor:
 
 
 def train_detector(name: str, model: torch.nn.Module, train_set, val_set, epochs: int,
-                   lr: float = 2e-3, batch_size: int = 4, seed: int = 0, **fit_options):
+                   lr: float = 2e-3, batch_size: int = 4, seed: int = 0, processes: int = 1,
+                   **fit_options) -> History:
     """Train ``model`` with AdamW and a one-cycle learning rate; returns ``fit``'s History.
 
     ``name`` is the checkpoint name; the dataset sizes and options key the cache.
+    ``batch_size`` is the global batch: under torchrun each of the ``processes`` processes
+    loads ``batch_size / processes`` images per step, and the one-cycle schedule spans the
+    ``epochs * ceil(len(train_set) / batch_size)`` steps that every process takes.
     """
+    if batch_size % processes:
+        raise ValueError(f"the global batch {batch_size} does not split evenly over "
+                         f"{processes} processes")
     generator = torch.Generator().manual_seed(seed)
-    train_loader = DataLoader(train_set, batch_size=batch_size, shuffle=True,
+    train_loader = DataLoader(train_set, batch_size=batch_size // processes, shuffle=True,
                               collate_fn=detection_collate, generator=generator)
     val_loader = DataLoader(val_set, batch_size=batch_size, collate_fn=detection_collate)
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    steps_per_epoch = math.ceil(len(train_set) / batch_size)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=lr, pct_start=0.15,
-                                                    total_steps=epochs * len(train_loader))
+                                                    total_steps=epochs * steps_per_epoch)
     run_config = {"train": (len(train_set), train_set.size, train_set.seed),
                   "val": (len(val_set), val_set.seed), "lr": lr}
     return fit(model, train_loader, val_loader, detection_loss, optimizer, epochs,
                scheduler=scheduler, clip_grad_norm=10.0, checkpoint=name,
                run_config=run_config, **fit_options)
+
+
+def train_named(name: str, settings: DetectionSettings, train_set, val_set, processes: int = 1,
+                **fit_options) -> tuple[torch.nn.Module, History]:
+    """Build (:func:`build_detector`) and train (:func:`train_detector`) one of the notebook's
+    detectors with its settings, as checkpoint ``det09-<key>``; ``(model, history)``.
+
+    ``processes``: the number of torchrun processes (the cache key records the global batch,
+    ``settings.batch_size``, so the run is the notebook's).
+    """
+    model = build_detector(name, settings, len(train_set.classes))
+    key = DETECTORS[name]
+    history = train_detector(f"det09-{key}", model, train_set, val_set, settings.epochs[key],
+                             batch_size=settings.batch_size, processes=processes, **fit_options)
+    return model, history
+
+
+def train_all(settings: DetectionSettings | None = None, processes: int = 1,
+              **fit_options) -> dict[str, torch.nn.Module]:
+    """Train (or reload) the notebook's three detectors in its order; the models by name."""
+    settings = settings or detection_settings()
+    train_set, val_set, _ = detection_sets(settings)
+    return {name: train_named(name, settings, train_set, val_set, processes, **fit_options)[0]
+            for name in DETECTORS}
 
 
 @dataclass
