@@ -17,42 +17,22 @@ import torch
 
 from course_lib import config
 from course_lib.classical import dis, farneback
-from course_lib.datasets.scenes3d import DrivingSequence
 from course_lib.experiments import speed as experiment
-from course_lib.speed import block_split, geometric_speed, random_split, speed_errors, time_stages
-from course_lib.synthetic.scenes import smooth_speed_log
-
-KNOTS = [(0, 12), (5, 12), (12, 28), (19, 28), (24, 16), (28, 16), (34, 0), (36, 0), (40, 8)]
+from course_lib.speed import block_split, geometric_speed, speed_errors, time_stages
 
 
 def main() -> None:
     config.seed_everything(0)
-    size, rows = (64, 128), (24, 56)
-    num_frames = config.choose(tiny=41, class_=801)
-    knots = config.choose(tiny=[(0, 8), (1, 16), (2, 10)], class_=KNOTS)
-    num_blocks, gap = config.choose(tiny=(2, 3), class_=(5, 20))
-    epochs, depth_epochs = config.choose(tiny=1, class_=16), config.choose(tiny=1, class_=10)
-    nvidia_epochs, css_epochs = config.choose(tiny=1, class_=15), config.choose(tiny=1, class_=5)
-    flow_epochs = config.choose(tiny=1, class_=24)
-    width = config.choose(tiny=0.0625, class_=0.125)
-    config.describe(size=size, num_frames=num_frames, width=width, threads=torch.get_num_threads())
+    settings = experiment.speed_settings()  # the notebook's drive and schedule
+    config.describe(size=settings.size, num_frames=settings.num_frames, width=settings.width,
+                    threads=torch.get_num_threads())
     started = time.perf_counter()
-    sequence = DrivingSequence(num_frames, size, seed=0, occluder=True,
-                               frame_speeds=smooth_speed_log(knots, num_frames, fps=20.0))
-    data = experiment.prepare_drive(sequence, rows)
+    _, data = experiment.drive_data(settings)
     print(f"rendered {len(data)} items with Farneback and DIS flow in "
           f"{time.perf_counter() - started:.0f} s")
-    train_idx, val_idx = block_split(len(data), 0.2, num_blocks=num_blocks, gap=gap, seed=0)
-    settings = experiment.SpeedSettings(epochs=epochs, width=width, max_displacement=4,
-                                        data_key=f"drive0_{num_frames}_{size}_{num_blocks}_{gap}")
-    depth_net, _ = experiment.train_depth_net(data, train_idx, val_idx, settings,
-                                              epochs=depth_epochs)
-    flow_net, _ = experiment.train_flow_net(data, train_idx, val_idx, settings, epochs=flow_epochs)
-    depth_net.eval()
-    flow_net.eval()
-    data.extra["predicted_depth"] = experiment.predict_batches(
-        lambda image: experiment.log_depth_to_depth(depth_net, image), data, ["image1"])
-    data.extra["flownet"] = experiment.predict_batches(flow_net, data, ["image1", "image2"])
+    train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
+                                     gap=settings.gap, seed=0)
+    depth_net, flow_net, _, _ = experiment.train_helpers(data, train_idx, val_idx, settings)
 
     flows = {"true flow": data.flow, "DIS": data.dis, "FlowNetC": data.extra["flownet"]}
     depths = {"constant": None, "predicted": data.extra["predicted_depth"], "true": data.depth}
@@ -63,18 +43,15 @@ def main() -> None:
     table += [{"model": f"geometric, {flow}", "depth": depth,
                **speed_errors(speeds[val_idx], data.speed[val_idx])}
               for (flow, depth), speeds in geometric.items()]
-    epochs_of = {"NVIDIA (HSV picture)": nvidia_epochs, "NVIDIA (raw flow)": nvidia_epochs,
-                 "FlowNet2-CSS": css_epochs}
-    learned, _, models = experiment.learned_rows(data, train_idx, val_idx, settings, flow_net,
-                                                 epochs=epochs_of)
+    models = experiment.train_regressors(data, train_idx, val_idx, settings, flow_net)
+    learned, _ = experiment.learned_rows(models, data, val_idx)
     table += learned
-    print(f"\nblock split ({num_blocks} blocks, gap {gap} items), {len(train_idx)} train / "
+    print(f"\nblock split ({settings.num_blocks} blocks, gap {settings.gap} items), "
+          f"{len(train_idx)} train / "
           f"{len(val_idx)} val items\n" + experiment.results_table(table))
 
-    name = "NVIDIA (raw flow)"
-    random_train, random_val = random_split(len(data), 0.2, seed=0)
-    leaky, _ = experiment.train_regressor(name, data, random_train, random_val, settings,
-                                          tag="random", epochs=nvidia_epochs)
+    name = experiment.LEAK_MODEL
+    leaky, (_, random_val) = experiment.train_leak_run(data, settings)
     random_mse = speed_errors(experiment.predict_speeds(leaky, name, data, random_val),
                               data.speed[random_val])["mse"]
     block_mse = next(row["mse"] for row in learned

@@ -208,7 +208,8 @@ def estimate_yaw(flow: torch.Tensor, camera, valid: torch.Tensor | None = None,
 
 def geometric_speed(flow: torch.Tensor, depth, camera, fps: float,
                     valid: torch.Tensor | None = None, *, rotation: bool = False,
-                    min_radius: float | None = None, max_depth: float = 60.0) -> torch.Tensor:
+                    min_radius: float | None = None, max_depth: float = 60.0,
+                    flow_quantile: float = 0.0) -> torch.Tensor:
     """Speed ``(B,)`` m/s from flow and depth by the physics of a forward-moving camera.
 
     Per pixel ``T = Z |w_r| / (r + |w_r|)`` (module docstring), with ``r`` and ``w_r`` measured
@@ -217,6 +218,15 @@ def geometric_speed(flow: torch.Tensor, depth, camera, fps: float,
     ``max_depth`` metres; inside ``valid``) divided by the cosine of half the yaw, times
     ``fps``. Callers pass ``valid & ~hood``: the hood moves with the camera and has no flow.
 
+    A flow error ``dw`` changes a pixel's ``T`` by ``Z r dw / (r + w_r)^2``: relative to ``T``,
+    by ``dw / w_r`` (times ``r / (r + w_r) <= 1``). An estimated flow with errors of a similar
+    size everywhere is therefore least trustworthy where it is smallest (far pixels, slow
+    driving): ``flow_quantile = q`` drops, in each item, the fraction ``q`` of the
+    well-conditioned pixels with the smallest radial flow. The threshold is relative to the
+    item's own flow, so that a stop still keeps pixels and the static world, not the few
+    fast-moving oncoming cars, keeps the majority. With the true flow every static pixel is
+    exact, so the choice does not change the result.
+
     Args:
         flow: ``(B, 2, H, W)`` pixels, frame 1 to frame 2.
         depth: ``(B, H, W)`` metres of frame 1 (``inf`` on the sky), or one number for all
@@ -224,6 +234,7 @@ def geometric_speed(flow: torch.Tensor, depth, camera, fps: float,
         camera: a ``PinholeCamera`` or a dict of ``fx, fy, cx, cy`` (pixels).
         fps: frames per second.
         rotation: estimate the turn first (:func:`estimate_yaw`) and remove it (:func:`derotate`).
+        flow_quantile: in ``[0, 1)``; ``0`` keeps every well-conditioned pixel.
     """
     flow = _check_flow(flow, "geometric_speed")
     batch, _, height, width = flow.shape
@@ -236,6 +247,12 @@ def geometric_speed(flow: torch.Tensor, depth, camera, fps: float,
     yaw = estimate_yaw(flow, camera, use) if rotation else torch.zeros(batch, dtype=torch.float64)
     radius, radial, _ = _radial_parts(derotate(flow, yaw, camera), yaw, camera)
     use &= (radius >= (width / 8 if min_radius is None else min_radius)) & (radius + radial > 0)
+    if not 0 <= flow_quantile < 1:
+        raise ValueError(f"geometric_speed expects 0 <= flow_quantile < 1, got {flow_quantile}")
+    if flow_quantile > 0:
+        threshold = radial.masked_fill(~use, float("nan")).flatten(1).nanquantile(
+            flow_quantile, dim=1)
+        use &= radial >= threshold.view(-1, 1, 1)
     forward = (depth * radial / (radius + radial)).masked_fill(~use, float("nan"))
     travelled = forward.flatten(1).nanmedian(1).values / torch.cos(yaw / 2)
     return (travelled * fps).float()

@@ -92,6 +92,45 @@ def test_geometric_speed_with_true_flow_and_depth_reproduces_the_label_on_a_stra
     assert (estimate - speed).abs()[~fast].max() < 1e-3
 
 
+def test_dropping_the_pixels_with_the_least_flow_keeps_the_true_flow_exact(straight):
+    """The flow quantile only drops static pixels (or cars): with the true flow the rest are
+    still exact, at a stop as on the highway."""
+    indices = [0, 1, 3, 30, 80, 160, 198]
+    batch = _batch(straight, indices)
+    speed = batch["speed"].double()
+    for quantile in (0.25, 0.75):
+        estimate = geometric_speed(batch["flow"], batch["depth"], straight.camera, straight.fps,
+                                   batch["valid"] & ~batch["hood"],
+                                   flow_quantile=quantile).double()
+        assert ((estimate - speed).abs() / speed.clamp_min(1.0)).max() < 1e-3
+
+
+def test_flow_quantile_keeps_the_pixels_the_naive_definition_keeps():
+    """float64 NumPy reference: radial flow from the principal point, the pixels at or above
+    the item's quantile of it, the lower median of ``T = Z w_r / (r + w_r)``, times fps."""
+    rng = np.random.default_rng(3)
+    camera = DrivingSequence(2, SIZE).camera
+    flow = torch.from_numpy(rng.normal(0.0, 2.0, (2, 2, *SIZE)))
+    depth = torch.from_numpy(rng.uniform(2.0, 80.0, (2, *SIZE)))
+    estimate = geometric_speed(flow, depth, camera, 20.0, flow_quantile=0.4).double().numpy()
+    y, x = np.mgrid[0:SIZE[0], 0:SIZE[1]].astype(np.float64)
+    dx, dy = x - camera.cx, y - camera.cy
+    r = np.hypot(dx, dy)
+    for b in range(2):
+        u, v, z = flow[b, 0].numpy(), flow[b, 1].numpy(), depth[b].numpy()
+        radial = (u * dx + v * dy) / r
+        use = (z <= 60) & (r >= SIZE[1] / 8) & (r + radial > 0)
+        use &= radial >= np.quantile(radial[use], 0.4)
+        forward = np.sort((z * radial / (r + radial))[use])
+        assert estimate[b] == pytest.approx(20.0 * forward[(len(forward) - 1) // 2], rel=1e-5)
+
+
+def test_geometric_speed_refuses_a_flow_quantile_outside_0_1():
+    with pytest.raises(ValueError, match="0 <= flow_quantile < 1, got 1.0"):
+        geometric_speed(torch.ones(1, 2, 8, 8), 1.0, DrivingSequence(2, SIZE).camera, 20,
+                        flow_quantile=1.0)
+
+
 def test_geometric_speed_with_curves_removes_the_rotation(curved):
     indices = [20, 60, 100, 140, 180]
     batch = _batch(curved, indices)

@@ -1,5 +1,11 @@
 """The speed-estimation experiments of notebook 06, each one function call.
 
+One definition of the configuration, shared by the notebook, the command line
+(``python -m course_lib.experiments 06``) and ``benchmarks/speed.py``, so that the runs the
+command line trains are the very cache entries the notebook reloads:
+
+* :func:`speed_settings`: the drive and the schedule of the active preset (:class:`SpeedSettings`);
+  :func:`drive_data` renders that drive;
 * :func:`prepare_drive` renders a ``DrivingSequence`` once and keeps what every model needs
   (frames, true flow and depth, masks, Farneback and DIS flow) as a :class:`DriveData`.
 * :func:`train_depth_net` and :func:`train_flow_net` train the two helpers of the pipeline on
@@ -9,6 +15,9 @@
   depth) with :func:`course_lib.train.fit`; :func:`predict_speeds` runs it on items.
 * :func:`geometric_rows` runs the geometric estimator of :mod:`course_lib.speed` with every
   flow and depth.
+* :func:`train_all`: the notebook's runs (:data:`RUNS`) in its order: :func:`train_helpers`
+  (depth and flow nets), :func:`train_regressors` (the table's learned rows) and
+  :func:`train_leak_run` (the same model on the paper's random split).
 
 Every training run is cached by name (class preset). The best epoch is chosen by the
 *training* loss, never by the validation loss, so that the validation numbers stay honest.
@@ -24,26 +33,35 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 
+from course_lib import config
 from course_lib.classical import dis, farneback
+from course_lib.datasets.scenes3d import DrivingSequence
 from course_lib.losses.flow import multiscale_epe
 from course_lib.models.depth import UNetDepth
 from course_lib.models.flownet import FlowNetC
 from course_lib.models.resnet import resnet18
 from course_lib.models.speed import INVERSE_DEPTH_UNIT, FlowSpeedNet, NvidiaSpeedNet
-from course_lib.speed import fit_scale, geometric_speed, hsv_flow_picture, speed_errors
+from course_lib.speed import (block_split, fit_scale, geometric_speed, hsv_flow_picture,
+                              random_split, speed_errors)
+from course_lib.synthetic.scenes import smooth_speed_log
 from course_lib.train import EarlyStopping, fit
-from course_lib.transforms import NVIDIA_INPUT_SIZE
+from course_lib.transforms import NVIDIA_INPUT_SIZE, hflip
 
-__all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "DriveData", "prepare_drive",
-           "inverse_depth", "nvidia_input", "SpeedItems", "build_regressor", "regressor_output",
-           "SpeedSettings", "depth_loss", "log_depth_to_depth", "train_depth_net", "flow_loss",
-           "train_flow_net", "predict_batches", "train_regressor", "predict_speeds",
-           "geometric_rows", "results_table", "DEPTH_INPUTS", "learned_rows", "prepare_video"]
+__all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "FLOW_QUANTILE", "KNOTS",
+           "DriveData", "prepare_drive", "inverse_depth", "nvidia_input", "SpeedItems",
+           "build_regressor", "regressor_output", "SpeedSettings", "speed_settings", "drive_data",
+           "depth_loss", "log_depth_to_depth", "train_depth_net", "flow_loss", "train_flow_net",
+           "predict_batches", "regressor_run_name", "train_regressor", "predict_speeds",
+           "geometric_rows", "results_table", "DEPTH_INPUTS", "REGRESSOR_VARIANTS", "LEAK_MODEL",
+           "RUNS", "train_helpers", "train_regressors", "learned_rows", "train_leak_run",
+           "train_all", "prepare_video"]
 
 SKY_DEPTH = 200.0  # metres: the depth net learns the sky as "far" (farther than any speed pixel)
 NEAREST_DEPTH = 1.2  # metres: ln Z stays positive, as the depth head's output
 REGRESSORS = ("NVIDIA (HSV picture)", "NVIDIA (raw flow)", "FlowNetS", "FlowNetC", "FlowNet2-CSS")
 FLOW_SCALE = 4.0  # pixels: the NVIDIA net reads raw flow / 4
+FLOW_QUANTILE = 0.25  # the geometric estimator drops each item's quarter of pixels with the
+# least radial flow (chosen among 0, 1/4, 1/2, 3/4 on the training block, FlowNetC flow)
 
 
 @dataclass
@@ -165,23 +183,79 @@ def regressor_output(model, name: str, batch: dict) -> torch.Tensor:
 
 # ----------------------------------------------------------------------------- training
 
-@dataclass
-class SpeedSettings:
-    """Schedule of the speed runs; ``data_key`` names the data in the checkpoint cache."""
+KNOTS = ((0, 12), (5, 12), (12, 28), (19, 28), (24, 16), (28, 16), (34, 0), (36, 0), (40, 8))
+"""The class drive's speed log: (time s, speed m/s) knots joined by cosine ramps (city at
+12 m/s, a highway stretch at 28 m/s, a slower road, a stop and a start)."""
 
-    epochs: int = 10
+
+@dataclass(frozen=True)
+class SpeedSettings:
+    """Notebook 06's drive and training schedule (pixels, items, epochs).
+
+    ``epochs`` is the FlowNet regressors' schedule; the NVIDIA nets, FlowNet2-CSS, the depth
+    net and the flow net have their own. ``batch_size`` is the global batch (all processes).
+    """
+
+    size: tuple[int, int] = (64, 128)        # frames (H, W)
+    rows: tuple[int, int] = (24, 56)         # the rows the regressors see (no sky, no hood)
+    num_frames: int = 801
+    knots: tuple = KNOTS
+    num_blocks: int = 5                      # block split: validation blocks ...
+    gap: int = 20                            # ... and items dropped on each side
+    epochs: int = 16
+    depth_epochs: int = 10
+    flow_epochs: int = 24
+    nvidia_epochs: int = 15
+    css_epochs: int = 5
     batch_size: int = 32
     lr: float = 1e-3
-    width: float = 0.125
+    width: float = 0.125                     # FlowNet channel multiplier
     max_displacement: int = 4
-    data_key: str = ""
     seed: int = 0
+
+    @property
+    def data_key(self) -> str:
+        """Names the drive in the checkpoint cache."""
+        return f"drive0_{self.num_frames}_{self.size}_{self.num_blocks}_{self.gap}"
+
+    def regressor_epochs(self, name: str) -> int:
+        """The epochs of regressor ``name`` (:data:`REGRESSORS`)."""
+        if name.startswith("NVIDIA"):
+            return self.nvidia_epochs
+        return self.css_epochs if name == "FlowNet2-CSS" else self.epochs
+
+
+def speed_settings() -> SpeedSettings:
+    """The settings of the active preset (``COURSE_PRESET``)."""
+    return SpeedSettings(num_frames=config.choose(tiny=41, class_=801),
+                         knots=config.choose(tiny=((0, 8), (1, 16), (2, 10)), class_=KNOTS),
+                         num_blocks=config.choose(tiny=2, class_=5),
+                         gap=config.choose(tiny=3, class_=20),
+                         epochs=config.choose(tiny=1, class_=16),
+                         depth_epochs=config.choose(tiny=1, class_=10),
+                         flow_epochs=config.choose(tiny=1, class_=24),
+                         nvidia_epochs=config.choose(tiny=1, class_=15),
+                         css_epochs=config.choose(tiny=1, class_=5),
+                         width=config.choose(tiny=0.0625, class_=0.125))
+
+
+def drive_data(settings: SpeedSettings, progress=None) -> tuple[DrivingSequence, DriveData]:
+    """The settings' drive (seed 0, with the hood, following the speed log) and its
+    :class:`DriveData` (:func:`prepare_drive`)."""
+    sequence = DrivingSequence(settings.num_frames, settings.size, seed=0, occluder=True,
+                               frame_speeds=smooth_speed_log(settings.knots, settings.num_frames,
+                                                             fps=20.0))
+    return sequence, prepare_drive(sequence, settings.rows, progress)
 
 
 def _train(model, name: str, train_set, val_set, loss_fn, settings: SpeedSettings,
-           epochs: int, run_config=None):
+           epochs: int, run_config=None, processes: int = 1, **fit_options):
+    if settings.batch_size % processes:
+        raise ValueError(f"the global batch {settings.batch_size} does not split evenly over "
+                         f"{processes} processes")
     generator = torch.Generator().manual_seed(settings.seed)
-    train_loader = DataLoader(train_set, batch_size=settings.batch_size, shuffle=True,
+    batch_size = settings.batch_size // processes
+    train_loader = DataLoader(train_set, batch_size=batch_size, shuffle=True,
                               drop_last=len(train_set) > settings.batch_size, generator=generator)
     val_loader = DataLoader(val_set, batch_size=64)
     trainable = [p for p in model.parameters() if p.requires_grad]  # CSS: not its frozen stage
@@ -190,23 +264,27 @@ def _train(model, name: str, train_set, val_set, loss_fn, settings: SpeedSetting
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * min(step, steps) / steps)))
     return fit(model, train_loader, val_loader, loss_fn, optimizer, epochs, scheduler=scheduler,
-               clip_grad_norm=10.0, progress=False, checkpoint=name,
+               clip_grad_norm=10.0, checkpoint=name,
                early_stopping=EarlyStopping(patience=epochs + 1, monitor="train_loss"),
-               run_config={"data": settings.data_key, "seed": settings.seed, **(run_config or {})})
+               run_config={"data": settings.data_key, "seed": settings.seed, **(run_config or {})},
+               **{"progress": False, **fit_options})
 
 
 class _Pairs(Dataset):
-    """Full frames of a :class:`DriveData` for the depth and flow nets."""
+    """Full frames of a :class:`DriveData` for the depth and flow nets; with ``mirror``, each
+    item is mirrored left-right (:func:`course_lib.transforms.hflip`: ``u -> -u``) with
+    probability 1/2, drawn from torch's global generator."""
 
-    def __init__(self, data: DriveData, indices, keys):
-        self.data, self.indices, self.keys = data, np.asarray(indices), keys
+    def __init__(self, data: DriveData, indices, keys, mirror: bool = False):
+        self.data, self.indices, self.keys, self.mirror = data, np.asarray(indices), keys, mirror
 
     def __len__(self) -> int:
         return len(self.indices)
 
     def __getitem__(self, position: int) -> dict:
         i = int(self.indices[position])
-        return {key: getattr(self.data, key)[i] for key in self.keys}
+        item = {key: getattr(self.data, key)[i] for key in self.keys}
+        return hflip(item) if self.mirror and torch.rand(()) < 0.5 else item
 
 
 def depth_loss(model, batch) -> torch.Tensor:
@@ -226,13 +304,16 @@ def log_depth_to_depth(model, image: torch.Tensor) -> torch.Tensor:
 
 
 def train_depth_net(data: DriveData, train_idx, val_idx, settings: SpeedSettings,
-                    width: int = 8, epochs: int | None = None):
-    """A ``UNetDepth`` on a ResNet-18 of ``width`` trained on frame 1 -> ``ln`` depth."""
+                    width: int = 8, epochs: int | None = None, **fit_options):
+    """A ``UNetDepth`` on a ResNet-18 of ``width`` trained on frame 1 -> ``ln`` depth
+    (``epochs`` default ``settings.depth_epochs``; ``fit_options``: ``processes`` and
+    :func:`~course_lib.train.fit`'s keywords)."""
     torch.manual_seed(settings.seed)
     model = UNetDepth(resnet18(width=width))
     history = _train(model, "speed_depth_unet", _Pairs(data, train_idx, ("image1", "depth")),
                      _Pairs(data, val_idx, ("image1", "depth")), depth_loss, settings,
-                     epochs or settings.epochs, run_config={"width": width, "target": "log"})
+                     epochs or settings.depth_epochs, run_config={"width": width, "target": "log"},
+                     **fit_options)
     return model, history
 
 
@@ -242,14 +323,22 @@ def flow_loss(model, batch) -> torch.Tensor:
 
 
 def train_flow_net(data: DriveData, train_idx, val_idx, settings: SpeedSettings,
-                   epochs: int | None = None):
+                   epochs: int | None = None, **fit_options):
     """A ``FlowNetC`` (``settings.width``, correlation ``D = max_displacement``, stride 1)
-    trained on the drive's true flow with the multi-scale EPE of notebook 03."""
+    trained on the drive's true flow with the multi-scale EPE of notebook 03 (``epochs``
+    default ``settings.flow_epochs``).
+
+    The training pairs are mirrored at random: a mirrored drive is as physical as the drive
+    (flow ``(-u, v)``), and it keeps the net from memorising which side of the road holds
+    which scenery; without it the net's validation EPE is nearly twice its training EPE.
+    """
     torch.manual_seed(settings.seed)
     model = FlowNetC(settings.width, settings.max_displacement, stride=1)
     keys = ("image1", "image2", "flow", "valid")
-    history = _train(model, "speed_flownetc", _Pairs(data, train_idx, keys),
-                     _Pairs(data, val_idx, keys), flow_loss, settings, epochs or settings.epochs)
+    history = _train(model, "speed_flownetc", _Pairs(data, train_idx, keys, mirror=True),
+                     _Pairs(data, val_idx, keys), flow_loss, settings,
+                     epochs or settings.flow_epochs, run_config={"augment": "hflip"},
+                     **fit_options)
     return model, history
 
 
@@ -263,13 +352,20 @@ def predict_batches(function, data: DriveData, keys, batch_size: int = 64) -> to
     return torch.cat(outputs)
 
 
+def regressor_run_name(name: str, depth_key: str | None = None, tag: str = "") -> str:
+    """The checkpoint name of regressor ``name`` with ``depth_key`` and a split ``tag``."""
+    slug = f"speed_{name}_{depth_key or 'nodepth'}{'_' + tag if tag else ''}"
+    return "".join(ch if ch.isalnum() else "_" for ch in slug.lower())
+
+
 def train_regressor(name: str, data: DriveData, train_idx, val_idx, settings: SpeedSettings,
                     depth_key: str | None = None, tag: str = "", flow_net=None,
-                    epochs: int | None = None):
+                    epochs: int | None = None, **fit_options):
     """Train regressor ``name`` (MSE in (m/s)^2) and return ``(model, history)``.
 
     ``depth_key``: ``None``, ``"predicted"`` or ``"true"``. ``flow_net``: a trained FlowNetC
-    for the first stage of FlowNet2-CSS (frozen).
+    for the first stage of FlowNet2-CSS (frozen). ``epochs``: default
+    ``settings.regressor_epochs(name)``.
     """
     torch.manual_seed(settings.seed)
     initial = float(data.speed[train_idx].mean())
@@ -281,11 +377,10 @@ def train_regressor(name: str, data: DriveData, train_idx, val_idx, settings: Sp
     def loss_fn(model, batch):
         return F.mse_loss(regressor_output(model, name, batch), batch["speed"])
 
-    slug = f"speed_{name}_{depth_key or 'nodepth'}{'_' + tag if tag else ''}"
-    slug = "".join(ch if ch.isalnum() else "_" for ch in slug.lower())
-    history = _train(model, slug, SpeedItems(data, train_idx, depth_key),
-                     SpeedItems(data, val_idx, depth_key), loss_fn, settings,
-                     epochs or settings.epochs, run_config={"split": tag})
+    history = _train(model, regressor_run_name(name, depth_key, tag),
+                     SpeedItems(data, train_idx, depth_key), SpeedItems(data, val_idx, depth_key),
+                     loss_fn, settings, epochs or settings.regressor_epochs(name),
+                     run_config={"split": tag}, **fit_options)
     return model, history
 
 
@@ -301,12 +396,14 @@ def predict_speeds(model, name: str, data: DriveData, indices,
 # ----------------------------------------------------------------------------- geometry
 
 def geometric_rows(data: DriveData, train_idx, flows: dict, depths: dict,
-                   rotation: bool = False, exclude_hood: bool = True) -> dict:
+                   rotation: bool = False, exclude_hood: bool = True,
+                   flow_quantile: float = FLOW_QUANTILE) -> dict:
     """Geometric speed of every item for every ``flow`` x ``depth`` (names -> tensors).
 
     ``depths`` maps names to ``(N, H, W)`` metres or to ``None`` for the constant-depth
     baseline, whose scale (the one depth, metres) is fitted by least squares on ``train_idx``.
-    The pixels used are ``valid & ~hood`` (``exclude_hood=False``: ``valid``).
+    The pixels used are ``valid & ~hood`` (``exclude_hood=False``: ``valid``), less the
+    ``flow_quantile`` with the least radial flow (:func:`~course_lib.speed.geometric_speed`).
     Returns ``{(flow_name, depth_name): (N,) speeds}``.
     """
     results = {}
@@ -318,7 +415,8 @@ def geometric_rows(data: DriveData, train_idx, flows: dict, depths: dict,
                 part = slice(start, start + 64)
                 speeds.append(geometric_speed(flow[part], 1.0 if depth is None else depth[part],
                                               data.camera, data.fps, mask[part],
-                                              rotation=rotation))
+                                              rotation=rotation,
+                                              flow_quantile=flow_quantile))
             speeds = torch.cat(speeds)
             if depth is None:
                 speeds = speeds * fit_scale(speeds[train_idx], data.speed[train_idx])
@@ -338,29 +436,89 @@ def results_table(rows: list[dict]) -> str:
 
 
 DEPTH_INPUTS = {"none": None, "predicted": "predicted", "true": "true"}
+"""The depth column of the table -> the regressors' ``depth_key``."""
+
+REGRESSOR_VARIANTS = tuple((name, depth) for name in REGRESSORS for depth in DEPTH_INPUTS
+                           if not (name.startswith("NVIDIA (HSV") and depth != "none"))
+"""``(regressor, depth)`` of the table's learned rows (the paper's HSV model: no depth)."""
+
+LEAK_MODEL = "NVIDIA (raw flow)"
+"""The model trained again on the paper's random split to measure the leak."""
+
+RUNS = ("speed_depth_unet", "speed_flownetc",
+        *(regressor_run_name(name, DEPTH_INPUTS[depth]) for name, depth in REGRESSOR_VARIANTS),
+        regressor_run_name(LEAK_MODEL, tag="random"))
+"""Checkpoint names of the notebook's runs, in training order."""
 
 
-def learned_rows(data: DriveData, train_idx, val_idx, settings: SpeedSettings, flow_net,
-                 regressors=REGRESSORS, epochs: dict | None = None):
-    """Train every regressor without depth, with predicted and with true depth.
+def train_helpers(data: DriveData, train_idx, val_idx, settings: SpeedSettings, **fit_options):
+    """Train (or reload) the depth net and the flow net, and store their predictions for every
+    item in ``data.extra`` (``"predicted_depth"`` (N, H, W) m, ``"flownet"`` (N, 2, H, W) px).
 
-    ``epochs``: optional per-regressor epochs (default ``settings.epochs``). Returns
-    ``(rows, predictions, models)``: table rows (:func:`results_table`), validation predictions
-    ``(len(val_idx),)`` m/s and the trained models, both keyed by ``(name, depth)``.
+    Returns ``(depth_net, flow_net, depth_history, flow_history)``, both nets in eval mode.
     """
-    rows, predictions, models = [], {}, {}
-    for name in regressors:
-        for depth_name, depth_key in DEPTH_INPUTS.items():
-            if name.startswith("NVIDIA (HSV") and depth_key is not None:
-                continue  # the paper's model: no depth variant
-            model, _ = train_regressor(name, data, train_idx, val_idx, settings, depth_key,
-                                       flow_net=flow_net if "CSS" in name else None,
-                                       epochs=(epochs or {}).get(name))
-            predicted = predict_speeds(model, name, data, val_idx, depth_key)
-            rows.append({"model": name, "depth": depth_name,
-                         **speed_errors(predicted, data.speed[val_idx])})
-            predictions[(name, depth_name)], models[(name, depth_name)] = predicted, model
-    return rows, predictions, models
+    depth_net, depth_history = train_depth_net(data, train_idx, val_idx, settings, **fit_options)
+    flow_net, flow_history = train_flow_net(data, train_idx, val_idx, settings, **fit_options)
+    depth_net.eval()
+    flow_net.eval()
+    data.extra["predicted_depth"] = predict_batches(
+        lambda image: log_depth_to_depth(depth_net, image), data, ["image1"])
+    data.extra["flownet"] = predict_batches(flow_net, data, ["image1", "image2"])
+    return depth_net, flow_net, depth_history, flow_history
+
+
+def train_regressors(data: DriveData, train_idx, val_idx, settings: SpeedSettings, flow_net,
+                     variants=REGRESSOR_VARIANTS, **fit_options) -> dict:
+    """Train (or reload) every ``(regressor, depth)`` of ``variants`` in order; the models by
+    ``(name, depth)``. Needs :func:`train_helpers`' ``data.extra["predicted_depth"]``."""
+    models = {}
+    for name, depth in variants:
+        models[(name, depth)], _ = train_regressor(
+            name, data, train_idx, val_idx, settings, DEPTH_INPUTS[depth],
+            flow_net=flow_net if "CSS" in name else None, **fit_options)
+    return models
+
+
+def learned_rows(models: dict, data: DriveData, val_idx) -> tuple[list[dict], dict]:
+    """Table rows (:func:`results_table`) and validation predictions ``(len(val_idx),)`` m/s,
+    by ``(name, depth)``, of the regressors of :func:`train_regressors`."""
+    rows, predictions = [], {}
+    for (name, depth), model in models.items():
+        predicted = predict_speeds(model, name, data, val_idx, DEPTH_INPUTS[depth])
+        rows.append({"model": name, "depth": depth, **speed_errors(predicted, data.speed[val_idx])})
+        predictions[(name, depth)] = predicted
+    return rows, predictions
+
+
+def train_leak_run(data: DriveData, settings: SpeedSettings, **fit_options):
+    """:data:`LEAK_MODEL` trained on the paper's random split (seed 0, 20 % validation);
+    returns ``(model, (train_idx, val_idx))``."""
+    split = random_split(len(data), 0.2, seed=0)
+    model, _ = train_regressor(LEAK_MODEL, data, *split, settings, tag="random", **fit_options)
+    return model, split
+
+
+def train_all(settings: SpeedSettings | None = None, data: DriveData | None = None,
+              processes: int = 1, **fit_options) -> dict:
+    """Train (or reload) the notebook's runs in its order; the models by checkpoint name
+    (:data:`RUNS`).
+
+    ``data``: the settings' drive (:func:`drive_data`), rendered here when not given. The
+    block split is the notebook's (``settings.num_blocks``, ``settings.gap``, seed 0).
+    """
+    settings = settings or speed_settings()
+    data = data if data is not None else drive_data(settings)[1]
+    train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
+                                     gap=settings.gap, seed=0)
+    options = {"processes": processes, **fit_options}
+    depth_net, flow_net, _, _ = train_helpers(data, train_idx, val_idx, settings, **options)
+    regressors = train_regressors(data, train_idx, val_idx, settings, flow_net, **options)
+    leaky, _ = train_leak_run(data, settings, **options)
+    models = {"speed_depth_unet": depth_net, "speed_flownetc": flow_net}
+    models.update({regressor_run_name(name, DEPTH_INPUTS[depth]): model
+                   for (name, depth), model in regressors.items()})
+    models[regressor_run_name(LEAK_MODEL, tag="random")] = leaky
+    return models
 
 
 def prepare_video(dataset, size: tuple[int, int], rows: tuple[int, int], count: int) -> DriveData:

@@ -1,0 +1,114 @@
+"""Notebook 06's runs from the command line (issue 17): ``train_all`` trains what the notebook
+trains, under the names in ``RUNS``, and the notebook's own calls reload those very runs.
+
+The configuration is shrunk (``speed_settings`` patched to a 25-frame drive and one epoch per
+run) so that the sixteen runs train in seconds; everything else is the notebook's.
+"""
+
+import dataclasses
+
+import pytest
+import torch
+
+from course_lib.experiments import speed
+from course_lib.speed import block_split
+from course_lib.train import planning
+
+
+def small_settings():
+    return dataclasses.replace(speed.SpeedSettings(), num_frames=25,
+                               knots=((0, 8), (0.5, 16), (1, 10)), num_blocks=2, gap=2,
+                               epochs=1, depth_epochs=1, flow_epochs=1, nvidia_epochs=1,
+                               css_epochs=1, width=0.0625)
+
+
+def same_weights(model, other) -> bool:
+    mine, theirs = model.state_dict(), other.state_dict()
+    return mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
+
+
+def trap_training(monkeypatch):
+    def must_not_train(self, closure=None):
+        raise AssertionError("trained instead of loading")
+
+    monkeypatch.setattr(torch.optim.Adam, "step", must_not_train)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """The shrunk notebook's runs trained once in a fresh data root."""
+    root = tmp_path_factory.mktemp("speed_data")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(speed, "speed_settings", small_settings)
+        patch.setenv("COURSE_PRESET", "tiny")
+        patch.setenv("COURSE_DATA", str(root))
+        _, data = speed.drive_data(small_settings())
+        models = speed.train_all(data=data, use_cache=True, progress=False)
+    return root, data, models
+
+
+@pytest.fixture
+def cached(trained, monkeypatch):
+    root, data, models = trained
+    monkeypatch.setattr(speed, "speed_settings", small_settings)
+    monkeypatch.setenv("COURSE_PRESET", "tiny")
+    monkeypatch.setenv("COURSE_DATA", str(root))
+    return root, data, models
+
+
+def test_train_all_writes_one_cache_file_per_run_in_training_order(cached):
+    root, _, models = cached
+    assert list(models) == list(speed.RUNS) and len(set(speed.RUNS)) == len(speed.RUNS)
+    files = sorted(path.name for path in (root / "checkpoints").glob("*.pt"))
+    assert len(files) == len(speed.RUNS)
+    for name in speed.RUNS:
+        assert sum(file.startswith(f"{name}-tiny-") for file in files) == 1, name
+
+
+def test_a_second_train_all_loads_every_run_instead_of_training(cached, monkeypatch):
+    _, _, first = cached
+    trap_training(monkeypatch)
+    again = speed.train_all(use_cache=True, progress=False)  # renders the drive itself
+    assert list(again) == list(speed.RUNS)
+    for name in speed.RUNS:
+        assert same_weights(first[name], again[name]), name
+
+
+def test_the_notebooks_own_calls_load_the_same_runs(cached, monkeypatch):
+    _, data, first = cached
+    trap_training(monkeypatch)
+    settings = speed.speed_settings()
+    train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
+                                     gap=settings.gap, seed=0)
+    options = {"use_cache": True, "progress": False}
+    depth_net, flow_net, depth_history, flow_history = speed.train_helpers(
+        data, train_idx, val_idx, settings, **options)
+    assert depth_history.from_cache and flow_history.from_cache
+    regressors = speed.train_regressors(data, train_idx, val_idx, settings, flow_net, **options)
+    leaky, (random_train, random_val) = speed.train_leak_run(data, settings, **options)
+    assert len(random_train) + len(random_val) == len(data)
+    loaded = {"speed_depth_unet": depth_net, "speed_flownetc": flow_net,
+              speed.RUNS[-1]: leaky}
+    loaded.update({speed.regressor_run_name(name, speed.DEPTH_INPUTS[depth]): model
+                   for (name, depth), model in regressors.items()})
+    assert set(loaded) == set(speed.RUNS)
+    for name, model in loaded.items():
+        assert same_weights(model, first[name]), name
+
+
+def test_planning_lists_every_run_without_training(tmp_path, monkeypatch):
+    monkeypatch.setattr(speed, "speed_settings", small_settings)
+    monkeypatch.setenv("COURSE_PRESET", "tiny")
+    monkeypatch.setenv("COURSE_DATA", str(tmp_path))
+    trap_training(monkeypatch)
+    with planning() as plan:
+        speed.train_all(progress=False)
+    assert [run["name"] for run in plan] == list(speed.RUNS)
+    assert not any(run["cached"] for run in plan)
+    assert not list(tmp_path.rglob("*.pt"))
+
+
+def test_a_batch_that_does_not_split_over_the_processes_is_refused(cached):
+    _, data, _ = cached
+    with pytest.raises(ValueError, match="global batch 32 does not split evenly over 3"):
+        speed.train_all(data=data, processes=3, use_cache=True, progress=False)
