@@ -68,13 +68,15 @@ def main() -> None:
             "depth (UNet)": lambda: depth_net(frame1),
             "median of T": lambda: geometric_speed(data.dis[i:i + 1],
                                                    data.extra["predicted_depth"][i:i + 1],
-                                                   data.camera, data.fps)},
+                                                   data.camera, data.fps,
+                                                   flow_quantile=experiment.FLOW_QUANTILE)},
         "geometric: FlowNetC + UNet depth": {
             "flow (FlowNetC)": lambda: flow_net(frame1, frame2),
             "depth (UNet)": lambda: depth_net(frame1),
             "median of T": lambda: geometric_speed(data.extra["flownet"][i:i + 1],
                                                    data.extra["predicted_depth"][i:i + 1],
-                                                   data.camera, data.fps)},
+                                                   data.camera, data.fps,
+                                                   flow_quantile=experiment.FLOW_QUANTILE)},
         f"learned: {name}": {
             "flow (Farneback)": lambda: farneback(frame1[0], frame2[0]),
             "regressor": lambda: experiment.regressor_output(nvidia, name, item)},

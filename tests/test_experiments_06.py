@@ -1,7 +1,7 @@
 """Notebook 06's runs from the command line (issue 17): ``train_all`` trains what the notebook
 trains, under the names in ``RUNS``, and the notebook's own calls reload those very runs.
 
-The configuration is shrunk (``speed_settings`` patched to a 25-frame drive and one epoch per
+The configuration is shrunk (``speed_settings`` patched to a 17-frame drive and one epoch per
 run) so that the sixteen runs train in seconds; everything else is the notebook's.
 """
 
@@ -16,7 +16,7 @@ from course_lib.train import planning
 
 
 def small_settings():
-    return dataclasses.replace(speed.SpeedSettings(), num_frames=25,
+    return dataclasses.replace(speed.SpeedSettings(), num_frames=17,
                                knots=((0, 8), (0.5, 16), (1, 10)), num_blocks=2, gap=2,
                                epochs=1, depth_epochs=1, flow_epochs=1, nvidia_epochs=1,
                                css_epochs=1, width=0.0625)

@@ -281,10 +281,20 @@ class _Pairs(Dataset):
     def __len__(self) -> int:
         return len(self.indices)
 
-    def __getitem__(self, position: int) -> dict:
+    def _item(self, position: int) -> dict:
         i = int(self.indices[position])
-        item = {key: getattr(self.data, key)[i] for key in self.keys}
+        return {key: getattr(self.data, key)[i] for key in self.keys}
+
+    def __getitem__(self, position: int) -> dict:
+        item = self._item(position)
         return hflip(item) if self.mirror and torch.rand(()) < 0.5 else item
+
+    def describe(self) -> dict:
+        """What keys the checkpoint cache (``course_lib.fingerprint``): the items, the mirroring
+        and three items as stored, not as drawn (a random mirror would change the key)."""
+        probes = sorted({0, len(self) // 2, len(self) - 1})
+        return {"keys": list(self.keys), "indices": self.indices, "mirror": self.mirror,
+                "probes": [self._item(position) for position in probes]}
 
 
 def depth_loss(model, batch) -> torch.Tensor:
@@ -485,7 +495,8 @@ def learned_rows(models: dict, data: DriveData, val_idx) -> tuple[list[dict], di
     rows, predictions = [], {}
     for (name, depth), model in models.items():
         predicted = predict_speeds(model, name, data, val_idx, DEPTH_INPUTS[depth])
-        rows.append({"model": name, "depth": depth, **speed_errors(predicted, data.speed[val_idx])})
+        rows.append({"model": name, "depth": depth,
+                     **speed_errors(predicted, data.speed[val_idx])})
         predictions[(name, depth)] = predicted
     return rows, predictions
 
