@@ -112,3 +112,22 @@ def test_a_batch_that_does_not_split_over_the_processes_is_refused(cached):
     _, data, _ = cached
     with pytest.raises(ValueError, match="global batch 32 does not split evenly over 3"):
         speed.train_all(data=data, processes=3, use_cache=True, progress=False)
+
+
+def test_the_mirrored_flow_pairs_key_the_cache_without_drawing_a_mirror(cached):
+    """The flow net's pairs are mirrored at random; their cache description must not be."""
+    from course_lib.fingerprint import describe_data
+
+    _, data, _ = cached
+    pairs = speed._Pairs(data, range(len(data)), ("image1", "flow"), mirror=True)
+    torch.manual_seed(1)
+    state = torch.random.get_rng_state()
+    first = describe_data(pairs)
+    assert torch.equal(torch.random.get_rng_state(), state)  # drew nothing
+    torch.manual_seed(2)
+    assert describe_data(pairs) == first
+    mirrored = [pairs[0] for _ in range(20)]
+    flips = [torch.equal(item["flow"], data.flow[0]) for item in mirrored]
+    assert 0 < sum(flips) < 20  # both the pair and its mirror are drawn
+    flipped = next(item for item, same in zip(mirrored, flips) if not same)
+    torch.testing.assert_close(flipped["flow"][0], -data.flow[0][0].flip(-1))
