@@ -58,6 +58,7 @@ full-resolution flow ``(B, 2, H, W)`` in pixels. A loss for both modes asks for 
 from __future__ import annotations
 
 import copy
+import math
 import random
 import time
 from contextlib import contextmanager
@@ -74,7 +75,7 @@ from course_lib.checkpoints import (CheckpointError, check_writable, checkpoint_
 from course_lib.fingerprint import describe, describe_loader, key_of
 
 __all__ = ["EarlyStopping", "History", "TrainingDiverged", "evaluate", "fit", "planning",
-           "run_description"]
+           "run_description", "steps_per_epoch"]
 
 LossFn = Callable[[torch.nn.Module, object], "torch.Tensor | dict[str, torch.Tensor]"]
 SCHEDULER_STEPS = ("batch", "epoch")
@@ -245,6 +246,17 @@ def move_to(batch, device: torch.device):
     if isinstance(batch, (list, tuple)):
         return type(batch)(move_to(value, device) for value in batch)
     return batch
+
+
+def steps_per_epoch(num_samples: int, global_batch: int, drop_last: bool = False) -> int:
+    """Optimizer steps per epoch of ``num_samples`` at ``global_batch`` (all processes together):
+    ``ceil(N / B)``, or ``floor(N / B)`` with ``drop_last``.
+
+    Under torchrun every process takes this many steps (its shard holds ``N / P`` samples in
+    batches of ``B / P``), so a learning-rate schedule sized with it is the same on 1 or N
+    processes; ``len(train_loader)`` of a per-process loader is not.
+    """
+    return num_samples // global_batch if drop_last else math.ceil(num_samples / global_batch)
 
 
 def batch_size_of(batch) -> int:

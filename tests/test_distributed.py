@@ -86,3 +86,23 @@ def test_the_cache_key_records_the_global_batch(two_process_run, monkeypatch):
     # ... and with another global batch it does not
     _, history = worker.train(worker.GLOBAL_BATCH // 2, checkpoint="ddp", use_cache=True)
     assert not history.from_cache
+
+
+@pytest.mark.parametrize("drop_last", [False, True])
+def test_steps_per_epoch_counts_the_steps_of_every_process(drop_last):
+    """A schedule sized with ``steps_per_epoch(N, B)`` fits the loader each of P processes
+    iterates under torchrun: its DistributedSampler shard in batches of B / P."""
+    from torch.utils.data import DataLoader, DistributedSampler
+
+    from course_lib.train import steps_per_epoch
+
+    for num_samples in range(1, 40):
+        for processes, per_process in ((1, 8), (2, 4), (4, 2), (2, 3)):
+            data = list(range(num_samples))
+            for rank in range(processes):
+                shard = DistributedSampler(data, num_replicas=processes, rank=rank,
+                                           shuffle=False, drop_last=drop_last)
+                loader = DataLoader(data, batch_size=per_process, sampler=shard,
+                                    drop_last=drop_last)
+                assert len(loader) == steps_per_epoch(num_samples, processes * per_process,
+                                                      drop_last)

@@ -16,6 +16,7 @@ from types import ModuleType
 NOTEBOOKS = {
     "01": ("01_cnn_basics", "course_lib.experiments.cnn"),
     "03": ("03_flownet", "course_lib.experiments.flow"),
+    "06": ("06_speed_estimation", "course_lib.experiments.speed"),
     "09": ("09_object_detection", "course_lib.experiments.detection"),
 }
 """Notebook number -> (notebook name, module with ``RUNS`` and ``train_all``)."""

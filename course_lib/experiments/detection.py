@@ -17,7 +17,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -31,7 +30,7 @@ from course_lib.detection.anchors import grid_anchors
 from course_lib.detection.boxes import box_iou
 from course_lib.detection.evaluation import mean_average_precision
 from course_lib.models.detection import RCNN, FastRCNN, FasterRCNN, default_windows
-from course_lib.train import History, fit
+from course_lib.train import History, fit, steps_per_epoch
 
 __all__ = ["DETECTORS", "RUNS", "DetectionSettings", "detection_settings", "detection_sets",
            "build_detector", "targets_of", "detection_loss", "train_detector", "train_named",
@@ -128,9 +127,9 @@ def train_detector(name: str, model: torch.nn.Module, train_set, val_set, epochs
                               collate_fn=detection_collate, generator=generator)
     val_loader = DataLoader(val_set, batch_size=batch_size, collate_fn=detection_collate)
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    steps_per_epoch = math.ceil(len(train_set) / batch_size)
+    total_steps = epochs * steps_per_epoch(len(train_set), batch_size)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=lr, pct_start=0.15,
-                                                    total_steps=epochs * steps_per_epoch)
+                                                    total_steps=total_steps)
     run_config = {"train": (len(train_set), train_set.size, train_set.seed),
                   "val": (len(val_set), val_set.seed), "lr": lr}
     return fit(model, train_loader, val_loader, detection_loss, optimizer, epochs,

@@ -44,7 +44,7 @@ from course_lib.models.speed import INVERSE_DEPTH_UNIT, FlowSpeedNet, NvidiaSpee
 from course_lib.speed import (block_split, fit_scale, geometric_speed, hsv_flow_picture,
                               random_split, speed_errors)
 from course_lib.synthetic.scenes import smooth_speed_log
-from course_lib.train import EarlyStopping, fit
+from course_lib.train import EarlyStopping, fit, steps_per_epoch
 from course_lib.transforms import NVIDIA_INPUT_SIZE, hflip
 
 __all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "FLOW_QUANTILE", "KNOTS",
@@ -254,13 +254,13 @@ def _train(model, name: str, train_set, val_set, loss_fn, settings: SpeedSetting
         raise ValueError(f"the global batch {settings.batch_size} does not split evenly over "
                          f"{processes} processes")
     generator = torch.Generator().manual_seed(settings.seed)
-    batch_size = settings.batch_size // processes
-    train_loader = DataLoader(train_set, batch_size=batch_size, shuffle=True,
-                              drop_last=len(train_set) > settings.batch_size, generator=generator)
+    drop_last = len(train_set) > settings.batch_size
+    train_loader = DataLoader(train_set, batch_size=settings.batch_size // processes,
+                              shuffle=True, drop_last=drop_last, generator=generator)
     val_loader = DataLoader(val_set, batch_size=64)
     trainable = [p for p in model.parameters() if p.requires_grad]  # CSS: not its frozen stage
     optimizer = torch.optim.Adam(trainable, lr=settings.lr)
-    steps = epochs * len(train_loader)
+    steps = epochs * steps_per_epoch(len(train_set), settings.batch_size, drop_last)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * min(step, steps) / steps)))
     return fit(model, train_loader, val_loader, loss_fn, optimizer, epochs, scheduler=scheduler,
