@@ -1,18 +1,30 @@
 """The monocular-depth experiments of notebook 04, each one function call.
 
-* :func:`compare_models` trains every (model, loss) pair of the depth paper's comparison and
-  returns a :class:`DepthComparison`: the paper's table (models x L1 / L2 / smooth-L1) and the
-  standard metrics of :mod:`course_lib.metrics.depth` on the held-out set.
-* :func:`flip_test` measures the dataset bias ("the top of the image is far").
-* :func:`integer_target_metrics`, :func:`epoch_loss` and :func:`frozen_parts` put numbers on the
-  three pitfalls found in the paper's code.
+One definition of the training configuration, shared by the notebook, the command line
+(``python -m course_lib.experiments 04``) and ``benchmarks/depth_table.py``, so that the runs
+the command line trains are the very cache entries the notebook reloads:
 
-Every training run goes through :func:`course_lib.train.fit` with a checkpoint name, so the
-class preset reloads finished runs instead of training again.
+* :func:`depth_sizes`, :func:`depth_settings` and :func:`depth_data`: the sizes of the active
+  preset, the training settings and the rendered (or NYU) sets;
+* :func:`train_depth_model`: one (model, loss) run, Adam with a cosine decay, through
+  :func:`course_lib.train.fit` with a checkpoint name;
+* :func:`train_on_subset`: the same UNet on a small subset of the rooms (overfitting);
+* :func:`train_comparison` and :func:`compare_models`: every (model, loss) pair of the depth
+  paper's comparison, trained, then tested in a :class:`DepthComparison` (the paper's table,
+  models x L1 / L2 / smooth-L1, and the standard metrics of :mod:`course_lib.metrics.depth`);
+* :func:`train_without_augmentation` and :func:`train_with_random_head`: the runs of the
+  dataset-bias and frozen-head experiments;
+* :func:`train_all`: all of the notebook's runs (:data:`RUNS`) in its order;
+* :func:`flip_test` measures the dataset bias ("the top of the image is far");
+  :func:`integer_target_metrics`, :func:`epoch_loss` and :func:`frozen_parts` put numbers on
+  the pitfalls found in the paper's code.
+
+The class preset reloads finished runs from the checkpoint cache instead of training again.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -21,10 +33,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Subset
 
-from course_lib import config
+from course_lib import config, transforms
 from course_lib.datasets.base import sample_index
+from course_lib.datasets.real import NYUDepthV2
+from course_lib.datasets.scenes3d import IndoorScenes
 from course_lib.losses.depth import (CODE_BETA, PIXEL_LOSSES, dense_depth_loss,
                                      scale_invariant_log_loss)
 from course_lib.metrics.depth import METRIC_NAMES, depth_metrics
@@ -33,13 +47,15 @@ from course_lib.models.densenet import densenet121, densenet169
 from course_lib.models.depth import (MIN_DEPTH, DenseDepth, FPNDepth, MultiScaleDepth,
                                      ResNetFCBaseline, UNetDepth)
 from course_lib.models.resnet import resnet18
-from course_lib.train import fit
+from course_lib.train import History, fit
 
-__all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "DEPTH_SAMPLE_KEYS",
+__all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "DEPTH_SAMPLE_KEYS", "RUNS",
            "PreparedSet", "vertically_flipped", "build_model", "predictions", "make_loss_fn",
-           "TrainSettings", "train_depth_model", "DepthComparison", "paper_runs",
-           "compare_models", "flip_test", "integer_target_metrics", "epoch_loss", "frozen_parts",
-           "evaluate_depth", "predict_depth"]
+           "DepthSizes", "depth_sizes", "TrainSettings", "depth_settings", "DepthData",
+           "depth_data", "run_name", "train_depth_model", "train_on_subset", "DepthComparison",
+           "paper_runs", "train_comparison", "compare_models", "train_without_augmentation",
+           "train_with_random_head", "train_all", "flip_test", "integer_target_metrics",
+           "epoch_loss", "frozen_parts", "evaluate_depth", "predict_depth"]
 
 PAPER_MODELS = ("ResNet-FC", "UNet", "FPN", "Multi-scale")
 MODEL_NAMES = PAPER_MODELS + ("DenseDepth",)
@@ -86,6 +102,10 @@ class PreparedSet(Dataset):
         access = self._accesses.get(index, 0)
         self._accesses[index] = access + 1
         return self.transform(sample, np.random.default_rng([self.seed, index, access]))
+
+    def restart(self) -> None:
+        """Count accesses from 0 again: the next epoch sees the first epoch's augmentations."""
+        self._accesses.clear()
 
     def describe(self) -> dict:
         """The wrapped dataset, the seed and the transform, for the checkpoint cache."""
@@ -152,46 +172,154 @@ def make_loss_fn(loss: str, beta: float = CODE_BETA):
 # ----------------------------------------------------------------------------- train / test
 
 
-@dataclass
+@dataclass(frozen=True)
+class DepthSizes:
+    """The data of notebook 04: image size (H, W) in pixels and the number of rooms per set."""
+
+    size: tuple[int, int]
+    n_train: int
+    n_val: int
+    n_test: int
+    n_small: int        # the small training subset of the overfitting experiment
+    small_epochs: int   # its epochs (many: a small set is memorised)
+
+
+def depth_sizes() -> DepthSizes:
+    """The sizes of the active preset (``COURSE_PRESET``)."""
+    return DepthSizes(size=config.choose(tiny=(48, 64), class_=(64, 80), full=(240, 320)),
+                      n_train=config.choose(tiny=48, class_=960, full=20000),
+                      n_val=config.choose(tiny=8, class_=48, full=654),
+                      n_test=config.choose(tiny=16, class_=96, full=654),
+                      n_small=config.choose(tiny=16, class_=48, full=480),
+                      small_epochs=config.choose(tiny=4, class_=40, full=40))
+
+
+@dataclass(frozen=True)
 class TrainSettings:
     """What a depth run needs besides the data: sizes, schedule and the cache key of the data."""
 
     input_size: tuple[int, int]
     width: int = 16
     epochs: int = 8
-    batch_size: int = 16
+    batch_size: int = 16  # the global batch (all processes together)
     lr: float = 1e-3
     data_key: str = ""  # describes the datasets, so that other data never reuses a checkpoint
     seed: int = 0
 
 
+def depth_settings(sizes: DepthSizes, source: str = "IndoorScenes", seed: int = 0) -> TrainSettings:
+    """The training settings of the active preset for the data ``sizes`` of ``source``.
+
+    ``seed`` sets the initial weights, the batch order and the augmentation of every run;
+    the notebook uses 0, ``benchmarks/depth_table.py --seed 1`` reruns the comparison with 1.
+    """
+    return TrainSettings(input_size=sizes.size, width=config.choose(tiny=8, class_=16, full=64),
+                         epochs=config.choose(tiny=2, class_=8, full=20), batch_size=16,
+                         lr=config.choose(tiny=3e-3, class_=1e-3),
+                         data_key=f"{source}-{sizes.size}-{sizes.n_train}-{sizes.n_val}-"
+                                  f"{sizes.n_test}", seed=seed)
+
+
+@dataclass
+class DepthData:
+    """The sets of notebook 04 as the models see them, and the raw test rooms for the figures.
+
+    ``train_set`` carries the paper's augmentation (ending in ImageNet normalisation),
+    ``plain_train_set`` the same rooms only normalised; ``val_set`` and ``test_set`` are
+    normalised, ``test_raw`` is the test set before normalisation (images in [0, 1]).
+    """
+
+    source: str
+    train_raw: Dataset
+    val_raw: Dataset
+    test_raw: Dataset
+    train_set: Dataset
+    plain_train_set: Dataset
+    val_set: Dataset
+    test_set: Dataset
+
+
+def depth_data(sizes: DepthSizes, seed: int = 0, nyu_file=None) -> DepthData:
+    """NYU Depth v2 when its file is under the data root, else rendered ``IndoorScenes``.
+
+    Training and validation rooms come from one source (seed 0), the test rooms from another
+    (seed 1). Rooms are rendered on first use and then kept (:class:`PreparedSet`). ``seed``
+    seeds the augmentation of the training set (one seed per comparison, as the settings').
+    """
+    nyu_file = nyu_file or config.data_root() / "nyu_depth_v2" / "nyu_depth_v2_labeled.mat"
+    if nyu_file.exists():
+        resize = transforms.Resize(sizes.size)
+        train_source = NYUDepthV2(nyu_file, split="train", transform=resize)
+        test_source = NYUDepthV2(nyu_file, split="test", transform=resize)
+    else:
+        train_source = IndoorScenes(sizes.n_train + sizes.n_val, sizes.size, seed=0)
+        test_source = IndoorScenes(sizes.n_test, sizes.size, seed=1)
+    n_train, n_val = sizes.n_train, sizes.n_val
+    train_raw = PreparedSet(Subset(train_source, range(n_train)))
+    val_raw = Subset(train_source, range(n_train, n_train + n_val))
+    test_raw = PreparedSet(Subset(test_source, range(min(sizes.n_test, len(test_source)))))
+    normalize = transforms.Normalize()
+    return DepthData(source=type(train_source).__name__, train_raw=train_raw, val_raw=val_raw,
+                     test_raw=test_raw,
+                     train_set=PreparedSet(train_raw, transforms.depth_paper_recipe(), seed=seed),
+                     plain_train_set=PreparedSet(train_raw, normalize),
+                     val_set=PreparedSet(val_raw, normalize),
+                     test_set=PreparedSet(test_raw, normalize))
+
+
+def run_name(name: str, loss: str, tag: str = "") -> str:
+    """The checkpoint name of a run: ``depth_<model>_<loss>[_<tag>]``, lower case."""
+    return f"depth_{name}_{loss}{'_' + tag if tag else ''}".lower().replace(" ", "_")
+
+
 def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset,
                       settings: TrainSettings, *, tag: str = "", freeze=None,
-                      progress: bool = False):
+                      processes: int = 1, **fit_options):
     """Train model ``name`` with ``loss`` (Adam, cosine decay) and return ``(model, history)``.
 
     ``freeze``: optional names of the model's top-level parts to leave untrained (the
-    frozen-head pitfall); ``tag`` distinguishes runs in the checkpoint cache.
+    frozen-head pitfall); ``tag`` distinguishes runs in the checkpoint cache. ``processes``:
+    under torchrun each process loads ``settings.batch_size / processes`` samples a step (the
+    cache key records the global batch). ``fit_options`` (``progress``, ``use_cache``) go to
+    :func:`course_lib.train.fit`. A :class:`PreparedSet` training set restarts its
+    augmentation, so a run sees the same augmented samples whatever was trained before it.
     """
+    if settings.batch_size % processes:
+        raise ValueError(f"the global batch {settings.batch_size} does not split evenly over "
+                         f"{processes} processes")
     config.seed_everything(settings.seed)
     model = build_model(name, settings.input_size, settings.width)
     for part in freeze or ():
         getattr(model, part).requires_grad_(False)
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(trainable, lr=settings.lr)
+    if isinstance(train_set, PreparedSet):
+        train_set.restart()
     generator = torch.Generator().manual_seed(settings.seed)
-    train_loader = DataLoader(train_set, batch_size=settings.batch_size, shuffle=True,
-                              drop_last=True, generator=generator)
+    train_loader = DataLoader(train_set, batch_size=settings.batch_size // processes,
+                              shuffle=True, drop_last=True, generator=generator)
     val_loader = DataLoader(val_set, batch_size=settings.batch_size)
     steps = settings.epochs * len(train_loader)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * step / steps)))
-    slug = f"depth_{name}_{loss}{'_' + tag if tag else ''}".lower().replace(" ", "_")
+    fit_options.setdefault("progress", False)
     history = fit(model, train_loader, val_loader, make_loss_fn(loss), optimizer, settings.epochs,
-                  scheduler=scheduler, checkpoint=slug, progress=progress,
+                  scheduler=scheduler, checkpoint=run_name(name, loss, tag),
                   run_config={"data": settings.data_key, "freeze": list(freeze or ()),
-                              "seed": settings.seed, "lr_schedule": "cosine"})
+                              "seed": settings.seed, "lr_schedule": "cosine"}, **fit_options)
     return model, history
+
+
+def train_on_subset(data: DepthData, settings: TrainSettings, sizes: DepthSizes,
+                    **fit_options):
+    """The UNet with L1 on the first ``sizes.n_small`` training rooms, ``sizes.small_epochs``
+    epochs (the overfitting experiment); validated on the same rooms as every run."""
+    small = PreparedSet(Subset(data.train_raw, range(sizes.n_small)),
+                        transforms.depth_paper_recipe(), seed=settings.seed)
+    small_settings = dataclasses.replace(settings, epochs=sizes.small_epochs,
+                                         data_key=f"{settings.data_key}-first-{sizes.n_small}")
+    return train_depth_model("UNet", "L1", small, data.val_set, small_settings,
+                             tag="small_subset", **fit_options)
 
 
 # ----------------------------------------------------------------------------- comparison
@@ -204,6 +332,7 @@ class DepthComparison:
     rows: list[dict] = field(default_factory=list)
     models: dict = field(default_factory=dict)  # (model, loss) -> trained nn.Module
     histories: dict = field(default_factory=dict)
+    wall_seconds: float = 0.0  # training (or reloading) and testing all runs, this session
 
     def get(self, model: str, loss: str) -> dict:
         """The row of one run: ``metric -> value`` plus ``seconds`` (training wall time)."""
@@ -250,25 +379,80 @@ def paper_runs(models=PAPER_MODELS, losses=PAPER_LOSSES, dense_depth: bool = Tru
     return runs + ([("DenseDepth", "DenseDepth")] if dense_depth else [])
 
 
-def compare_models(train_set: Dataset, val_set: Dataset, test_set: Dataset,
-                   settings: TrainSettings, runs=None, progress: bool = False) -> DepthComparison:
-    """Train each (model, loss) of ``runs`` (default :func:`paper_runs`) and test it.
+def train_comparison(data: DepthData, settings: TrainSettings, runs=None,
+                     **fit_options) -> dict[tuple[str, str], tuple[nn.Module, History]]:
+    """Train (or reload) each (model, loss) of ``runs`` (default :func:`paper_runs`) on
+    ``data.train_set``; returns ``(model, loss) -> (model, history)`` in that order."""
+    return {(name, loss): train_depth_model(name, loss, data.train_set, data.val_set, settings,
+                                            **fit_options)
+            for name, loss in runs or paper_runs()}
+
+
+def compare_models(data: DepthData, settings: TrainSettings, runs=None,
+                   **fit_options) -> DepthComparison:
+    """:func:`train_comparison`, then each run tested on ``data.test_set``.
 
     Returns a :class:`DepthComparison` with the held-out metrics (per-image average) and each
     run's training time in seconds (the time recorded when it was trained, also when reloaded).
     """
     comparison = DepthComparison()
-    for model_name, loss in runs or paper_runs():
-        started = time.perf_counter()
-        model, history = train_depth_model(model_name, loss, train_set, val_set, settings,
-                                           progress=progress)
-        metrics = evaluate_depth(model, test_set)
-        comparison.rows.append({"model": model_name, "loss": loss, **metrics,
-                                "seconds": history.seconds,
-                                "wall_seconds": time.perf_counter() - started})
-        comparison.models[(model_name, loss)] = model.cpu()
-        comparison.histories[(model_name, loss)] = history
+    started = time.perf_counter()
+    for (name, loss), (model, history) in train_comparison(data, settings, runs,
+                                                           **fit_options).items():
+        metrics = evaluate_depth(model, data.test_set)
+        comparison.rows.append({"model": name, "loss": loss, **metrics,
+                                "seconds": history.seconds})
+        comparison.models[(name, loss)] = model.cpu()
+        comparison.histories[(name, loss)] = history
+    comparison.wall_seconds = time.perf_counter() - started
     return comparison
+
+
+def train_without_augmentation(data: DepthData, settings: TrainSettings, **fit_options):
+    """The UNet with L1 on the training rooms only normalised (the dataset-bias experiment)."""
+    return train_depth_model("UNet", "L1", data.plain_train_set, data.val_set, settings,
+                             tag="no_augmentation", **fit_options)
+
+
+def train_with_random_head(data: DepthData, settings: TrainSettings, **fit_options):
+    """The UNet with L1 whose ``head`` keeps its random initialisation (the paper's optimiser
+    holds only the decoder's parameters); encoder and decoder train."""
+    return train_depth_model("UNet", "L1", data.train_set, data.val_set, settings,
+                             tag="random_head", freeze=("head",), **fit_options)
+
+
+RUNS = (run_name("UNet", "L1"), run_name("UNet", "L1", "small_subset"),
+        *(run_name(name, loss) for name, loss in paper_runs() if (name, loss) != ("UNet", "L1")),
+        run_name("UNet", "L1", "no_augmentation"), run_name("UNet", "L1", "random_head"))
+"""Checkpoint names of the notebook's runs (class preset), in training order: the UNet trained
+in view, the UNet on the small subset, the rest of the comparison, the bias and head runs."""
+
+
+def train_all(sizes: DepthSizes | None = None, data: DepthData | None = None, seed: int = 0,
+              processes: int = 1, **fit_options) -> dict[str, nn.Module]:
+    """Train (or reload) the notebook's runs in its order; the trained models by run name.
+
+    Section 4 trains the UNet with L1 in view, then the same UNet on the small subset;
+    :func:`train_comparison` reloads that UNet and trains the other pairs; sections 5 and 6
+    train the UNet without augmentation and with a random head.
+    """
+    sizes = sizes or depth_sizes()
+    data = data or depth_data(sizes, seed)
+    settings = depth_settings(sizes, data.source, seed)
+    models = {run_name("UNet", "L1"): train_depth_model(
+        "UNet", "L1", data.train_set, data.val_set, settings, processes=processes,
+        **fit_options)[0]}
+    models[run_name("UNet", "L1", "small_subset")] = train_on_subset(
+        data, settings, sizes, processes=processes, **fit_options)[0]
+    rest = [run for run in paper_runs() if run != ("UNet", "L1")]  # the UNet is trained above
+    for (name, loss), (model, _) in train_comparison(data, settings, rest, processes=processes,
+                                                     **fit_options).items():
+        models[run_name(name, loss)] = model
+    for tag, train in (("no_augmentation", train_without_augmentation),
+                       ("random_head", train_with_random_head)):
+        models[run_name("UNet", "L1", tag)] = train(data, settings, processes=processes,
+                                                    **fit_options)[0]
+    return models
 
 
 # ----------------------------------------------------------------------------- bias, pitfalls
