@@ -191,7 +191,7 @@ def depth_sizes() -> DepthSizes:
                       n_val=config.choose(tiny=8, class_=48, full=654),
                       n_test=config.choose(tiny=16, class_=96, full=654),
                       n_small=config.choose(tiny=16, class_=48, full=480),
-                      small_epochs=config.choose(tiny=4, class_=40, full=40))
+                      small_epochs=config.choose(tiny=4, class_=80, full=40))
 
 
 @dataclass(frozen=True)
@@ -214,8 +214,9 @@ def depth_settings(sizes: DepthSizes, source: str = "IndoorScenes", seed: int = 
     the notebook uses 0, ``benchmarks/depth_table.py --seed 1`` reruns the comparison with 1.
     """
     return TrainSettings(input_size=sizes.size, width=config.choose(tiny=8, class_=16, full=64),
-                         epochs=config.choose(tiny=2, class_=8, full=20), batch_size=16,
-                         lr=config.choose(tiny=3e-3, class_=1e-3),
+                         epochs=config.choose(tiny=2, class_=8, full=20),
+                         batch_size=config.choose(tiny=16, class_=8, full=16),
+                         lr=config.choose(tiny=3e-3, class_=2e-3, full=1e-3),
                          data_key=f"{source}-{sizes.size}-{sizes.n_train}-{sizes.n_val}-"
                                   f"{sizes.n_test}", seed=seed)
 
