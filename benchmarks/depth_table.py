@@ -28,7 +28,7 @@ def main(argv=None) -> None:
     sizes = depth_sizes()
     data = depth_data(sizes, seed=args.seed)
     settings = depth_settings(sizes, data.source, seed=args.seed)
-    config.describe(preset=config.preset(), seed=args.seed, size=sizes.size,
+    config.describe(seed=args.seed, size=sizes.size,
                     n_train=sizes.n_train, n_test=sizes.n_test, width=settings.width,
                     epochs=settings.epochs, threads=torch.get_num_threads())
     comparison = compare_models(data, settings)

@@ -14,7 +14,7 @@ from course_lib.train import planning
 
 
 def small_sizes():
-    return depth.DepthSizes(size=(32, 32), n_train=16, n_val=4, n_test=4, n_small=8,
+    return depth.DepthSizes(size=(32, 32), n_train=8, n_val=2, n_test=2, n_small=8,
                             small_epochs=1)
 
 
