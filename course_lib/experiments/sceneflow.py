@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -36,21 +37,26 @@ from course_lib import config
 from course_lib.classical import dis, sgbm
 from course_lib.datasets.scenes3d import SceneFlowScenes
 from course_lib.experiments.stereo import StereoTraining, train_dispnet
-from course_lib.experiments.stereo import preset_training as stereo_preset_training
 from course_lib.geometry import backward_warp, pixel_grid
 from course_lib.losses.flow import multiscale_epe, robust_epe
 from course_lib.metrics.flow import epe
 from course_lib.metrics.sceneflow import MAPS, REGIONS, kitti_rates, kitti_sceneflow_counts
-from course_lib.models.flownet import FlowNetC
+from course_lib.models.flownet import FlowNetC, FlowNetS, TwoFrameFlowNet
 from course_lib.models.sceneflow import (SceneFlowNet, SceneFlowRefinement, apply_correction,
                                          refinement_inputs)
 from course_lib.train import EarlyStopping, History, fit
 
-__all__ = ["SCENE_FLOW_KEYS", "SceneFlowTraining", "preset_training", "RenderedSceneFlow",
-           "sceneflow_split", "disparity_training", "random_crop", "flow_loss", "flow_epe",
+__all__ = ["RUNS", "SCENE_FLOW_KEYS", "SceneFlowTraining", "preset_training",
+           "RenderedSceneFlow", "sceneflow_split", "disparity_training", "warmup_cosine",
+           "random_crop", "random_flip", "flow_loss", "flow_epe", "build_flow_net",
            "train_flownet", "fingerprint", "base_maps", "RefinementCrops", "refinement_loss",
-           "train_refinement", "train_sceneflownet", "classical_sceneflow", "network_method",
-           "evaluate_sceneflow", "kitti_table", "failure_masks", "evaluate_cases"]
+           "train_refinement", "train_sceneflownet", "train_all", "classical_sceneflow",
+           "network_method", "evaluate_sceneflow", "kitti_table", "failure_masks",
+           "evaluate_cases"]
+
+RUNS = ("dispnetc", "sceneflow_flownet", "sceneflow_refinement")
+"""Checkpoint names of the notebook's runs, in training order (the DispNetC run carries notebook
+05's name, with this notebook's configuration in its key)."""
 
 SCENE_FLOW_KEYS = ("left1", "right1", "left2", "right2", "flow", "disp1", "disp2", "valid",
                    "valid_flow", "valid_disp1", "valid_disp2", "obj_map")
@@ -61,10 +67,13 @@ class SceneFlowTraining:
     """Everything that defines the SceneFlowNet runs (and keys their checkpoints).
 
     ``size = (H, W)`` of the SceneFlowScenes samples; ``train_crop`` the random crops (multiples
-    of 64) that the FlowNetC and the DispNetC train on (DispNetC on StereoScenes pairs of that
-    size: the same width gives the same focal length, so the same disparities);
-    ``flow_width`` / ``max_displacement`` of the FlowNetC, ``refine_channels`` of the
-    refinement and ``crop`` its training crops (pixels).
+    of 64) that the flow network and the DispNetC train on (DispNetC on StereoScenes pairs of
+    that size: the same width gives the same focal length, so the same disparities);
+    ``flow_architecture`` (``"FlowNetS"`` or ``"FlowNetC"``), ``flow_width`` and, for FlowNetC,
+    ``max_displacement`` (feature pixels at 1/8 resolution: it reaches ``8 D`` image pixels);
+    ``disparity_displacement`` of the DispNetC (1/4 resolution: it reaches ``4 D`` pixels);
+    ``refine_channels`` of the refinement and ``crop`` its training crops (pixels); ``warmup``
+    optimizer steps of every stage's learning-rate ramp.
     """
 
     size: tuple[int, int]
@@ -72,6 +81,7 @@ class SceneFlowTraining:
     n_train: int
     n_val: int
     n_test: int
+    flow_architecture: str
     flow_width: float
     max_displacement: int
     flow_epochs: int
@@ -81,6 +91,7 @@ class SceneFlowTraining:
     disparity_pairs: int
     disparity_epochs: int
     disparity_width: float
+    disparity_displacement: int
     batch_size: int = 8
     lr: float = 1e-3
     warmup: int = 200
@@ -89,22 +100,25 @@ class SceneFlowTraining:
 
 
 def preset_training() -> SceneFlowTraining:
-    """The training of the active preset (tiny: seconds; class: about 8 minutes of training on 2 busy cores)."""
+    """The training of the active preset (tiny: seconds; class: about 15 minutes on a quiet
+    2-core CPU, most of it the 3,000 steps of the flow network)."""
     return SceneFlowTraining(size=config.choose(tiny=(64, 64), class_=(96, 128)),
                              train_crop=config.choose(tiny=(64, 64), class_=(64, 128)),
-                             n_train=config.choose(tiny=16, class_=600),
+                             n_train=config.choose(tiny=16, class_=1000),
                              n_val=config.choose(tiny=4, class_=48),
                              n_test=config.choose(tiny=4, class_=100),
+                             flow_architecture="FlowNetS",
                              flow_width=config.choose(tiny=0.125, class_=0.25),
                              max_displacement=config.choose(tiny=2, class_=4),
-                             flow_epochs=config.choose(tiny=2, class_=10),
-                             refine_channels=config.choose(tiny=4, class_=8),
-                             refine_epochs=config.choose(tiny=2, class_=5),
+                             flow_epochs=config.choose(tiny=2, class_=24),
+                             refine_channels=config.choose(tiny=4, class_=16),
+                             refine_epochs=config.choose(tiny=2, class_=8),
                              crop=config.choose(tiny=(32, 64), class_=(64, 96)),
-                             disparity_pairs=config.choose(tiny=16, class_=800),
-                             disparity_epochs=config.choose(tiny=2, class_=5),
-                             disparity_width=config.choose(tiny=0.125, class_=0.125),
-                             warmup=config.choose(tiny=4, class_=50))
+                             disparity_pairs=config.choose(tiny=16, class_=1600),
+                             disparity_epochs=config.choose(tiny=2, class_=6),
+                             disparity_width=config.choose(tiny=0.125, class_=0.25),
+                             disparity_displacement=config.choose(tiny=4, class_=8),
+                             warmup=config.choose(tiny=4, class_=100))
 
 
 class RenderedSceneFlow(Dataset):
@@ -143,14 +157,37 @@ def sceneflow_split(training: SceneFlowTraining, split: str) -> RenderedSceneFlo
 
 
 def disparity_training(training: SceneFlowTraining) -> StereoTraining:
-    """Notebook 05's DispNet training with this notebook's pairs, epochs, width and crop size."""
-    return replace(stereo_preset_training(), size=training.train_crop, width=training.disparity_width,
-                   n_train=training.disparity_pairs, epochs=training.disparity_epochs,
-                   warmup=training.warmup)
+    """The DispNetC run of this notebook, in notebook 05's terms: StereoScenes pairs of the
+    crop size ``train_crop`` (the same image width, so the same focal length and disparities
+    as our scenes), this notebook's pairs, epochs, width and warm-up; the correlation range,
+    batch, learning rate and clipping of notebook 05 (written out, so that a change of notebook
+    05's preset does not silently change this run)."""
+    return StereoTraining(size=training.train_crop, n_train=training.disparity_pairs,
+                          n_val=training.n_val, n_test=training.n_test,
+                          width=training.disparity_width,
+                          max_displacement=training.disparity_displacement,
+                          epochs=training.disparity_epochs, batch_size=training.batch_size,
+                          lr=training.lr, warmup=training.warmup,
+                          clip_grad_norm=training.clip_grad_norm)
 
 
-def _warmup(optimizer, steps: int):
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: min(1.0, (step + 1) / steps))
+def warmup_cosine(step: int, warmup: int, total_steps: int) -> float:
+    """The learning rate of optimizer step ``step`` as a fraction of the base rate: a linear
+    warm-up over ``warmup`` steps, then a cosine decay to 0 at ``total_steps``,
+
+    .. math:: f(t) = \\min\\Big(1, \\frac{t + 1}{T_w}\\Big)\\,
+              \\tfrac{1}{2}\\Big(1 + \\cos \\pi \\frac{\\max(0, t - T_w)}{T - T_w}\\Big).
+
+    The warm-up tames Adam's first, badly informed steps (notebook 03, section 5); the decay lets
+    the last steps settle into a minimum instead of hopping around it at the full rate.
+    """
+    done = min(1.0, max(0, step - warmup) / max(1, total_steps - warmup))
+    return min(1.0, (step + 1) / warmup) * 0.5 * (1.0 + math.cos(math.pi * done))
+
+
+def _schedule(optimizer, warmup: int, total_steps: int):
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, functools.partial(warmup_cosine, warmup=warmup, total_steps=total_steps))
 
 
 def random_crop(batch: dict, size: tuple[int, int]) -> dict:
@@ -163,11 +200,23 @@ def random_crop(batch: dict, size: tuple[int, int]) -> dict:
             for key, value in batch.items()}
 
 
+def random_flip(batch: dict) -> dict:
+    """With probability 1/2 (torch's generator), the batch mirrored left-right: the images and
+    masks flipped along ``W`` and the flow's ``u`` negated (a mirrored motion is as plausible as
+    the original, so this doubles the motions the flow network sees)."""
+    if bool(torch.rand(()) < 0.5):
+        return batch
+    flipped = {key: value.flip(-1) for key, value in batch.items() if key != "camera"}
+    flipped["flow"] = flipped["flow"] * flipped["flow"].new_tensor([-1.0, 1.0])[:, None, None]
+    return flipped
+
+
 def flow_loss(model, batch, crop: tuple[int, int] | None = None) -> torch.Tensor:
     """FlowNet's multi-scale loss on the left frames, on a random ``crop`` (FlowNets train on
-    multiples of 64) of the batch; every pixel counts (the synthetic flow is exact also where the
-    point is hidden at ``t + 1``)."""
-    batch = batch if crop is None else random_crop(batch, crop)
+    multiples of 64) of the batch, mirrored half of the time (:func:`random_flip`); every pixel
+    counts (the synthetic flow is exact also where the point is hidden at ``t + 1``)."""
+    if crop is not None:
+        batch = random_flip(random_crop(batch, crop))
     return multiscale_epe(model.multiscale(batch["left1"], batch["left2"]), batch["flow"])
 
 
@@ -176,25 +225,46 @@ def flow_epe(model, batch) -> torch.Tensor:
     return epe(model(batch["left1"], batch["left2"]), batch["flow"], batch["valid_flow"])
 
 
-def train_flownet(training: SceneFlowTraining | None = None, *,
-                  progress: bool = True) -> tuple[FlowNetC, History]:
-    """Stage 2: a FlowNetC on SceneFlowScenes' left frames (checkpoint ``"sceneflow_flownetc"``)."""
+def build_flow_net(training: SceneFlowTraining) -> TwoFrameFlowNet:
+    """The flow stage's network: notebook 03's FlowNetS or FlowNetC (stride-1 correlation over
+    ``max_displacement`` feature pixels at 1/8 resolution) at ``flow_width``."""
+    if training.flow_architecture == "FlowNetS":
+        return FlowNetS(width=training.flow_width)
+    if training.flow_architecture == "FlowNetC":
+        return FlowNetC(width=training.flow_width, max_displacement=training.max_displacement,
+                        stride=1)
+    raise ValueError(f"flow_architecture must be 'FlowNetS' or 'FlowNetC', "
+                     f"got {training.flow_architecture!r}")
+
+
+def _train_loader(dataset, training: SceneFlowTraining, processes: int) -> DataLoader:
+    """The shuffled training loader with each process's share of the global batch."""
+    if processes < 1 or training.batch_size % processes:
+        raise ValueError(f"the global batch {training.batch_size} does not split evenly over "
+                         f"{processes} processes")
+    return DataLoader(dataset, batch_size=training.batch_size // processes, shuffle=True)
+
+
+def train_flownet(training: SceneFlowTraining | None = None, *, processes: int = 1,
+                  **fit_options) -> tuple[TwoFrameFlowNet, History]:
+    """Stage 2: the flow network on SceneFlowScenes' left frames (checkpoint
+    ``"sceneflow_flownet"``): Adam, warm-up then cosine decay (:func:`warmup_cosine`), clipping,
+    the epoch with the best validation EPE. ``fit_options`` go to :func:`fit`."""
     training = training or preset_training()
     train_set, val_set = sceneflow_split(training, "train"), sceneflow_split(training, "val")
+    train_loader = _train_loader(train_set, training, processes)
     config.seed_everything(0)
-    model = FlowNetC(width=training.flow_width, max_displacement=training.max_displacement,
-                     stride=1)  # every displacement, as notebook 03's FlowNetC
+    model = build_flow_net(training)
     optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
-    history = fit(model, DataLoader(train_set, batch_size=training.batch_size, shuffle=True),
-                  DataLoader(val_set, batch_size=training.batch_size),
+    total_steps = training.flow_epochs * math.ceil(len(train_set) / training.batch_size)
+    history = fit(model, train_loader, DataLoader(val_set, batch_size=training.batch_size),
                   functools.partial(flow_loss, crop=training.train_crop), optimizer,
                   training.flow_epochs, metrics={"epe": flow_epe},
-                  scheduler=_warmup(optimizer, training.warmup),
+                  scheduler=_schedule(optimizer, training.warmup, total_steps),
                   clip_grad_norm=training.clip_grad_norm,
                   early_stopping=EarlyStopping(patience=training.flow_epochs + 1,
                                                monitor="val_epe"),
-                  checkpoint="sceneflow_flownetc", progress=progress,
-                  run_config=asdict(training))
+                  checkpoint="sceneflow_flownet", run_config=asdict(training), **fit_options)
     return model.eval(), history
 
 
@@ -265,39 +335,58 @@ def refinement_loss(refinement: SceneFlowRefinement, batch: dict) -> torch.Tenso
 
 
 def train_refinement(model: SceneFlowNet, training: SceneFlowTraining | None = None, *,
-                     progress: bool = True) -> tuple[SceneFlowRefinement, History]:
+                     processes: int = 1, **fit_options) -> tuple[SceneFlowRefinement, History]:
     """Stage 3: the refinement on the frozen nets' maps (checkpoint ``"sceneflow_refinement"``,
-    keyed also by the frozen nets' weights)."""
+    keyed also by the frozen nets' weights), warm-up then cosine decay."""
     training = training or preset_training()
-    train_samples = sceneflow_split(training, "train")
-    val_samples = sceneflow_split(training, "val")
-    train_set = RefinementCrops(model, train_samples, training.crop)
-    val_set = RefinementCrops(model, val_samples, None)
+    train_set = RefinementCrops(model, sceneflow_split(training, "train"), training.crop)
+    val_set = RefinementCrops(model, sceneflow_split(training, "val"), None)
+    train_loader = _train_loader(train_set, training, processes)
     config.seed_everything(0)
     refinement = SceneFlowRefinement(training.refine_channels)
     optimizer = torch.optim.Adam(refinement.parameters(), lr=training.lr)
-    history = fit(refinement, DataLoader(train_set, batch_size=training.batch_size, shuffle=True),
-                  DataLoader(val_set, batch_size=training.batch_size), refinement_loss,
-                  optimizer, training.refine_epochs, scheduler=_warmup(optimizer, training.warmup),
+    total_steps = training.refine_epochs * math.ceil(len(train_set) / training.batch_size)
+    history = fit(refinement, train_loader, DataLoader(val_set, batch_size=training.batch_size),
+                  refinement_loss, optimizer, training.refine_epochs,
+                  scheduler=_schedule(optimizer, training.warmup, total_steps),
                   clip_grad_norm=training.clip_grad_norm, checkpoint="sceneflow_refinement",
-                  progress=progress,
                   run_config={**asdict(training), "flow_net": fingerprint(model.flow_net),
-                              "disparity_net": fingerprint(model.disparity_net)})
+                              "disparity_net": fingerprint(model.disparity_net)},
+                  **fit_options)
     return refinement.eval(), history
 
 
-def train_sceneflownet(training: SceneFlowTraining | None = None, *, progress: bool = True):
-    """All three stages; returns ``(SceneFlowNet with refinement, histories by stage)``."""
+def train_sceneflownet(training: SceneFlowTraining | None = None, *, processes: int = 1,
+                       **fit_options) -> tuple[SceneFlowNet, dict[str, History]]:
+    """All three stages, in :data:`RUNS` order; returns ``(SceneFlowNet with refinement,
+    histories by stage)``. ``fit_options`` (``progress``, ``use_cache``, ...) go to every
+    :func:`fit` of this module; the disparity stage is notebook 05's
+    :func:`~course_lib.experiments.stereo.train_dispnet`, which takes ``progress`` only and
+    splits no batch over processes (so ``processes > 1`` is refused here)."""
     training = training or preset_training()
-    disparity_net, disparity_history = train_dispnet("DispNetC", disparity_training(training),
-                                                     progress=progress)
-    flow_net, flow_history = train_flownet(training, progress=progress)
+    if processes != 1:
+        raise ValueError(f"notebook 07 trains on one process (got processes={processes}): its "
+                         "disparity stage, experiments.stereo.train_dispnet, has no per-process "
+                         "batch")
+    disparity_net, disparity_history = train_dispnet(
+        "DispNetC", disparity_training(training), progress=fit_options.get("progress", True))
+    flow_net, flow_history = train_flownet(training, processes=processes, **fit_options)
     # the samples live on the CPU; fit may have trained on a GPU
     model = SceneFlowNet(flow_net.cpu().eval(), disparity_net.cpu().eval())
-    refinement, refinement_history = train_refinement(model, training, progress=progress)
+    refinement, refinement_history = train_refinement(model, training, processes=processes,
+                                                      **fit_options)
     model.refinement = refinement.cpu()
     return model.eval(), {"disparity": disparity_history, "flow": flow_history,
                           "refinement": refinement_history}
+
+
+def train_all(training: SceneFlowTraining | None = None, processes: int = 1,
+              **fit_options) -> dict[str, torch.nn.Module]:
+    """Train (or reload) the notebook's three runs (:data:`RUNS`) in its order, with the
+    notebook's configuration: ``{"DispNetC", "flow net", "SceneFlowNet"}`` (the last one with
+    its refinement) by name. The command line's entry (``python -m course_lib.experiments 07``)."""
+    model, _ = train_sceneflownet(training, processes=processes, **fit_options)
+    return {"DispNetC": model.disparity_net, "flow net": model.flow_net, "SceneFlowNet": model}
 
 
 # ----------------------------------------------------------------------------- evaluation
