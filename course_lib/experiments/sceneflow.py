@@ -1,18 +1,18 @@
 """The scene-flow experiments of notebook 07: stage-wise training of SceneFlowNet, the classical
 pipeline, and the KITTI table.
 
-Stages (each through :func:`course_lib.train.fit` with its own checkpoint name, so the class
-preset caches it):
+Stages (each through :func:`course_lib.train.fit` with its own checkpoint name, :data:`RUNS`,
+so the class preset caches it; :func:`train_all` runs them for ``python -m course_lib.experiments
+07``):
 
 1. the disparity network: notebook 05's DispNetC, trained by notebook 05's own function
-   (:func:`course_lib.experiments.stereo.train_dispnet`) on StereoScenes, with notebook 05's
-   settings except fewer pairs and epochs, a narrower net and a shorter warm-up
-   (``disparity_pairs``, ``disparity_epochs``, ``disparity_width``, ``warmup``) so that
-   the whole notebook trains within its budget (in the tiny preset the settings are notebook
-   05's, and with equal settings a cached notebook-05 run is reloaded);
-2. the flow network: a FlowNetC (notebook 03's architecture and recipe: warm-up, clipping)
-   trained on the left frames of SceneFlowScenes (notebook 03 trains on 2D flying shapes,
-   a different data set, so its runs do not match and are not reused);
+   (:func:`course_lib.experiments.stereo.train_dispnet`) on StereoScenes pairs of the crop size,
+   with this notebook's pairs, epochs, width and warm-up (:func:`disparity_training`, written
+   out field by field so that a change of notebook 05's preset does not change this run);
+2. the flow network: notebook 03's FlowNetS or FlowNetC (``flow_architecture``) trained on
+   random, half of the time mirrored crops of the left frames of SceneFlowScenes, with a
+   warm-up and a cosine decay of the learning rate (:func:`warmup_cosine`) and clipping
+   (notebook 03 trains on 2D flying shapes, a different data set, so its runs are not reused);
 3. the bootstrapped refinement, with both networks frozen: their maps are computed once per
    training sample and the refinement learns on random crops of them.
 
