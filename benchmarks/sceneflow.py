@@ -5,8 +5,8 @@ Run as ``COURSE_PRESET=class python benchmarks/sceneflow.py`` (the default prese
 The three methods of notebook 07 on its held-out SceneFlowScenes test set (seed 23): the
 classical pipeline (DIS + SGBM + SGBM at t + 1 warped by the flow), SceneFlowNet (the preset's
 flow network, FlowNetS in the class preset, + DispNetC + warped disp2) and SceneFlowNet with its
-bootstrapped refinement. The networks come from :func:`course_lib.experiments.sceneflow.train_sceneflownet` with the preset's training:
-cached under ``COURSE_DATA`` once notebook 07 ran (otherwise this script trains them, about as
+bootstrapped refinement. The networks come from
+:func:`course_lib.experiments.sceneflow.train_sceneflownet` with the preset's training: cached under ``COURSE_DATA`` once notebook 07 ran (otherwise this script trains them, about as
 long as the notebook). Times are per sample, batch 1, on the device ``config.device()`` picks
 (the nets) and the CPU (OpenCV), including the warping.
 """
