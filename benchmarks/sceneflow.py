@@ -6,9 +6,10 @@ The three methods of notebook 07 on its held-out SceneFlowScenes test set (seed 
 classical pipeline (DIS + SGBM + SGBM at t + 1 warped by the flow), SceneFlowNet (the preset's
 flow network, FlowNetS in the class preset, + DispNetC + warped disp2) and SceneFlowNet with its
 bootstrapped refinement. The networks come from
-:func:`course_lib.experiments.sceneflow.train_sceneflownet` with the preset's training: cached under ``COURSE_DATA`` once notebook 07 ran (otherwise this script trains them, about as
-long as the notebook). Times are per sample, batch 1, on the device ``config.device()`` picks
-(the nets) and the CPU (OpenCV), including the warping.
+:func:`course_lib.experiments.sceneflow.train_sceneflownet` with the preset's training: cached
+under ``COURSE_DATA`` once notebook 07 ran (otherwise this script trains them, about as long as
+the notebook). Times are per sample, batch 1, on the device ``config.device()`` picks (the nets)
+and the CPU (OpenCV), including the warping.
 """
 
 from __future__ import annotations
