@@ -16,7 +16,9 @@ from types import ModuleType
 NOTEBOOKS = {
     "01": ("01_cnn_basics", "course_lib.experiments.cnn"),
     "03": ("03_flownet", "course_lib.experiments.flow"),
+    "04": ("04_monocular_depth", "course_lib.experiments.depth"),
     "06": ("06_speed_estimation", "course_lib.experiments.speed"),
+    "07": ("07_scene_flow", "course_lib.experiments.sceneflow"),
     "09": ("09_object_detection", "course_lib.experiments.detection"),
 }
 """Notebook number -> (notebook name, module with ``RUNS`` and ``train_all``)."""
