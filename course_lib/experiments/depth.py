@@ -47,7 +47,7 @@ from course_lib.models.densenet import densenet121, densenet169
 from course_lib.models.depth import (MIN_DEPTH, DenseDepth, FPNDepth, MultiScaleDepth,
                                      ResNetFCBaseline, UNetDepth)
 from course_lib.models.resnet import resnet18
-from course_lib.train import History, fit
+from course_lib.train import History, fit, steps_per_epoch
 
 __all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "DEPTH_SAMPLE_KEYS", "RUNS",
            "PreparedSet", "vertically_flipped", "build_model", "predictions", "make_loss_fn",
@@ -300,7 +300,7 @@ def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset
     train_loader = DataLoader(train_set, batch_size=settings.batch_size // processes,
                               shuffle=True, drop_last=True, generator=generator)
     val_loader = DataLoader(val_set, batch_size=settings.batch_size)
-    steps = settings.epochs * len(train_loader)
+    steps = settings.epochs * steps_per_epoch(len(train_set), settings.batch_size, drop_last=True)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * step / steps)))
     fit_options.setdefault("progress", False)
