@@ -19,6 +19,7 @@ NOTEBOOKS = {
     "04": ("04_monocular_depth", "course_lib.experiments.depth"),
     "06": ("06_speed_estimation", "course_lib.experiments.speed"),
     "07": ("07_scene_flow", "course_lib.experiments.sceneflow"),
+    "08": ("08_path_planning", "course_lib.experiments.planning"),
     "09": ("09_object_detection", "course_lib.experiments.detection"),
 }
 """Notebook number -> (notebook name, module with ``RUNS`` and ``train_all``)."""

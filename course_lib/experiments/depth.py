@@ -240,15 +240,17 @@ class DepthData:
     test_set: Dataset
 
 
-def depth_data(sizes: DepthSizes, seed: int = 0, nyu_file=None) -> DepthData:
-    """NYU Depth v2 when its file is under the data root, else rendered ``IndoorScenes``.
+def depth_data(sizes: DepthSizes, seed: int = 0, nyu_file=None,
+               synthetic: bool = False) -> DepthData:
+    """NYU Depth v2 when its file is under the data root (and not ``synthetic``), else rendered
+    ``IndoorScenes``.
 
     Training and validation rooms come from one source (seed 0), the test rooms from another
     (seed 1). Rooms are rendered on first use and then kept (:class:`PreparedSet`). ``seed``
     seeds the augmentation of the training set (one seed per comparison, as the settings').
     """
     nyu_file = nyu_file or config.data_root() / "nyu_depth_v2" / "nyu_depth_v2_labeled.mat"
-    if nyu_file.exists():
+    if nyu_file.exists() and not synthetic:
         resize = transforms.Resize(sizes.size)
         train_source = NYUDepthV2(nyu_file, split="train", transform=resize)
         test_source = NYUDepthV2(nyu_file, split="test", transform=resize)
