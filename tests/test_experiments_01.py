@@ -6,6 +6,8 @@ from course_lib.experiments import __main__ as command_line
 from course_lib.experiments import cnn
 from course_lib.train import planning
 
+from cache_helpers import trap_training
+
 
 @pytest.fixture
 def small(monkeypatch, course_data):
@@ -21,10 +23,10 @@ def planned():
     return [(run["name"], run["cached"]) for run in plan]
 
 
-def test_the_command_line_trains_the_run_that_the_notebook_cells_then_load(small, no_training):
+def test_the_command_line_trains_the_run_that_the_notebook_cells_then_load(small, monkeypatch):
     assert command_line.main(["01", "--preset", "class"]) == 0   # the class preset caches
     assert planned() == [("lenet_shapes", True)]
-    no_training()
+    trap_training(monkeypatch)
     # the notebook's cells, in their order
     settings = cnn.cnn_settings()
     train_set, val_set, _ = cnn.shape_sets(settings)

@@ -12,6 +12,8 @@ import torch
 from course_lib.experiments import depth
 from course_lib.train import planning
 
+from cache_helpers import cached_names, trap_training
+
 
 def small_sizes():
     return depth.DepthSizes(size=(32, 32), n_train=8, n_val=2, n_test=2, n_small=8,
@@ -44,17 +46,6 @@ def trained(tmp_path_factory):
 @pytest.fixture
 def shrunk(monkeypatch, tmp_path):
     return shrink(monkeypatch, tmp_path)
-
-
-def trap_training(monkeypatch):
-    def must_not_train(self, closure=None):
-        raise AssertionError("trained instead of loading")
-
-    monkeypatch.setattr(torch.optim.Adam, "step", must_not_train)
-
-
-def cached_names(folder):
-    return sorted(path.name.rsplit("-", 2)[0] for path in folder.glob("*.pt"))
 
 
 def test_train_all_writes_one_cache_file_per_run_then_loads_them_all(trained, monkeypatch):

@@ -14,24 +14,14 @@ from course_lib.experiments import speed
 from course_lib.speed import block_split
 from course_lib.train import planning
 
+from cache_helpers import same_weights, trap_training
+
 
 def small_settings():
     return dataclasses.replace(speed.SpeedSettings(), num_frames=17,
                                knots=((0, 8), (0.5, 16), (1, 10)), num_blocks=2, gap=2,
                                epochs=1, depth_epochs=1, flow_epochs=1, nvidia_epochs=1,
                                css_epochs=1, width=0.0625)
-
-
-def same_weights(model, other) -> bool:
-    mine, theirs = model.state_dict(), other.state_dict()
-    return mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
-
-
-def trap_training(monkeypatch):
-    def must_not_train(self, closure=None):
-        raise AssertionError("trained instead of loading")
-
-    monkeypatch.setattr(torch.optim.Adam, "step", must_not_train)
 
 
 @pytest.fixture(scope="module")

@@ -9,10 +9,11 @@ caches by the preset (it takes no ``use_cache``).
 import dataclasses
 
 import pytest
-import torch
 
 from course_lib import train
 from course_lib.experiments import sceneflow as experiment
+
+from cache_helpers import cached_names, same_weights, trap_training
 
 
 def small_settings(**changes):
@@ -35,28 +36,10 @@ def notebook_root(tmp_path, monkeypatch):
     experiment.sceneflow_split.cache_clear()
 
 
-def trap_training(monkeypatch):
-    """Any backward pass fails. (Not ``Adam.step``, as in test_experiments_cli.py: notebook 05's
-    DispNet loss holds its scheduler, so a patched ``step`` would change that run's key.)"""
-    def must_not_train(self, *args, **kwargs):
-        raise AssertionError("trained instead of loading")
-
-    monkeypatch.setattr(torch.Tensor, "backward", must_not_train)
-
-
-def cached_names(root):
-    return sorted(path.name.split("-")[0] for path in (root / "checkpoints").glob("*.pt"))
-
-
-def same_weights(first: torch.nn.Module, second: torch.nn.Module) -> bool:
-    a, b = first.state_dict(), second.state_dict()
-    return a.keys() == b.keys() and all(torch.equal(a[key], b[key]) for key in a)
-
-
 def test_train_all_caches_each_run_once_and_the_notebook_functions_reload_them(notebook_root,
                                                                                 monkeypatch):
     trained = experiment.train_all(use_cache=True, progress=False)
-    assert cached_names(notebook_root) == sorted(experiment.RUNS)
+    assert cached_names(notebook_root / "checkpoints") == sorted(experiment.RUNS)
     trap_training(monkeypatch)
     reloaded = experiment.train_all(use_cache=True, progress=False)
     for name in ("DispNetC", "flow net", "SceneFlowNet"):
@@ -65,7 +48,7 @@ def test_train_all_caches_each_run_once_and_the_notebook_functions_reload_them(n
     model, histories = experiment.train_sceneflownet(experiment.preset_training())
     assert all(history.from_cache for history in histories.values())
     assert same_weights(model, trained["SceneFlowNet"])
-    assert cached_names(notebook_root) == sorted(experiment.RUNS)
+    assert cached_names(notebook_root / "checkpoints") == sorted(experiment.RUNS)
 
 
 def test_planning_lists_every_run_of_an_empty_root_and_trains_nothing(notebook_root,

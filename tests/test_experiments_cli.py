@@ -9,7 +9,6 @@ import io
 import tarfile
 
 import pytest
-import torch
 
 from course_lib import checkpoints, distributed
 from course_lib.checkpoints import ImportRefused, export_cache, import_cache
@@ -17,6 +16,8 @@ from course_lib.experiments import NOTEBOOKS, experiment
 from course_lib.experiments import __main__ as command_line
 from course_lib.experiments import flow
 from course_lib.train import planning
+
+from cache_helpers import trap_training
 
 
 def small_settings(**changes):
@@ -51,13 +52,6 @@ def trained_archive(instructor, monkeypatch):
     monkeypatch.setenv("COURSE_PRESET", "tiny")
     use_root(monkeypatch, instructor / "data")
     return instructor / "notebook03.tar"
-
-
-def trap_training(monkeypatch):
-    def must_not_train(self, closure=None):
-        raise AssertionError("trained instead of loading")
-
-    monkeypatch.setattr(torch.optim.Adam, "step", must_not_train)
 
 
 def test_list_shows_each_run_and_whether_it_is_cached(trained_archive, capsys):
