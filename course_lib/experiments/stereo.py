@@ -16,10 +16,12 @@ FlyingThings3D, whose disparity is dense), while the metrics count the ``valid``
 from __future__ import annotations
 
 import functools
+import math
 import time
 from dataclasses import asdict, dataclass
 from typing import Callable
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
@@ -32,12 +34,16 @@ from course_lib.metrics.stereo import bad_pixel_rate, density
 from course_lib.models.dispnet import DispNetC, DispNetS, StereoNet
 from course_lib.train import EarlyStopping, History, fit
 
-__all__ = ["MODELS", "STEREO_KEYS", "StereoMethod", "StereoTraining", "preset_training",
-           "RenderedStereo", "stereo_split", "build_model", "disparity_epe", "train_dispnet",
-           "dense_method", "evaluate_stereo", "results_table"]
+__all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "STEREO_KEYS", "StereoMethod", "StereoTraining", "preset_training",
+           "RenderedStereo", "stereo_split", "build_model", "learning_rate_factor", "disparity_epe",
+           "ScheduledDisparityLoss",
+           "train_dispnet", "train_all",
+           "dense_method", "fill_holes", "evaluate_stereo", "results_table"]
 
 MODELS = ("DispNetS", "DispNetC")
+RUNS = tuple(name.lower() for name in MODELS)  # the checkpoints notebook 05 trains, in order
 STEREO_KEYS = ("left", "right", "disparity", "valid")
+FINAL_LR_FACTOR = 0.02  # the cosine decay ends at lr / 50
 StereoMethod = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
@@ -61,19 +67,22 @@ class StereoTraining:
     lr: float = 1e-3
     warmup: int = 200
     clip_grad_norm: float = 10.0
+    decay: str = "none"  # after the warm-up: "none" (constant) or "cosine" (to lr / 50 at the end)
     seeds: tuple[int, int, int] = (1, 2, 3)  # train, validation, test
 
 
 def preset_training() -> StereoTraining:
-    """The training of the active preset (tiny: seconds; class: about 4 minutes per net)."""
+    """The training of the active preset (tiny: seconds; class: 1200 steps, about 6 CPU minutes
+    per net). ``max_displacement = 8`` covers ``4 D = 32`` px, above the largest disparity of
+    the 128 x 192 StereoScenes (27 px: objects at 1.5 m, ``f = 137`` px, ``B = 0.3`` m)."""
     return StereoTraining(size=config.choose(tiny=(64, 128), class_=(128, 192)),
-                          n_train=config.choose(tiny=32, class_=1200),
+                          n_train=config.choose(tiny=32, class_=1600),
                           n_val=config.choose(tiny=8, class_=64),
                           n_test=config.choose(tiny=8, class_=100),
                           width=config.choose(tiny=0.125, class_=0.25),
                           max_displacement=config.choose(tiny=4, class_=8),
                           epochs=config.choose(tiny=2, class_=6),
-                          warmup=config.choose(tiny=4, class_=200))
+                          warmup=config.choose(tiny=4, class_=200), decay="cosine")
 
 
 class RenderedStereo(Dataset):
@@ -115,44 +124,93 @@ def build_model(name: str, training: StereoTraining) -> StereoNet:
     raise ValueError(f"unknown stereo model {name!r}; expected one of {MODELS}")
 
 
+def learning_rate_factor(step: int, training: StereoTraining, total_steps: int) -> float:
+    """The learning rate of optimizer step ``step`` as a fraction of ``training.lr``.
+
+    A linear warm-up over ``training.warmup`` steps, then constant (``decay="none"``) or a cosine
+    from 1 down to ``1/50`` at ``total_steps`` (``decay="cosine"``):
+    :math:`f = f_{min} + (1 - f_{min}) \\tfrac{1}{2}(1 + \\cos \\pi t)`, ``t`` the fraction of
+    the post-warm-up steps done.
+    """
+    if step < training.warmup or training.decay == "none":
+        return min(1.0, (step + 1) / training.warmup)
+    if training.decay != "cosine":
+        raise ValueError(f"decay must be 'none' or 'cosine', got {training.decay!r}")
+    done = min(1.0, (step - training.warmup) / max(1, total_steps - training.warmup))
+    return FINAL_LR_FACTOR + (1 - FINAL_LR_FACTOR) * 0.5 * (1 + math.cos(math.pi * done))
+
+
 def disparity_epe(model: StereoNet, batch: dict) -> torch.Tensor:
     """Validation metric: EPE (px) of the full-resolution disparity over the valid pixels."""
     return epe(model(batch["left"], batch["right"]), batch["disparity"], batch["valid"],
                kind="disparity")
 
 
-def train_dispnet(name: str, training: StereoTraining | None = None, *,
-                  progress: bool = True) -> tuple[StereoNet, History]:
+class ScheduledDisparityLoss:
+    """DispNet's multi-scale L1 loss with the weights of :data:`LOSS_WEIGHT_SCHEDULE` at the
+    current optimizer step (:data:`FINAL_WEIGHTS` in validation).
+
+    The step is the scheduler's count (``last_epoch``), which a resumed run restores. The cache
+    key sees only :meth:`describe` (the code, the schedule and the number of steps), not the
+    scheduler and optimizer objects behind it.
+    """
+
+    def __init__(self, scheduler: torch.optim.lr_scheduler.LRScheduler, total_steps: int):
+        self.scheduler, self.total_steps = scheduler, total_steps
+
+    def __call__(self, model: StereoNet, batch: dict) -> torch.Tensor:
+        weights = (scheduled_weights(min(1.0, self.scheduler.last_epoch / self.total_steps))
+                   if model.training else FINAL_WEIGHTS)
+        predictions = model.multiscale(batch["left"], batch["right"])
+        return multiscale_disparity_l1(predictions, batch["disparity"], None, weights)
+
+    def describe(self) -> dict:
+        return {"call": type(self).__call__, "total_steps": self.total_steps,
+                "schedule": LOSS_WEIGHT_SCHEDULE}
+
+
+def train_dispnet(name: str, training: StereoTraining | None = None, *, progress: bool = True,
+                  processes: int = 1, **fit_options) -> tuple[StereoNet, History]:
     """Train (or, in the class preset, reload) DispNetS or DispNetC on StereoScenes.
 
     The checkpoint is named after the model in lower case (``"dispnetc"``); the best epoch is
     chosen by the validation EPE, since the training loss changes with the weight schedule.
-    Returns the model in eval mode and its history.
+    ``processes``: under torchrun each process loads ``batch_size / processes`` pairs per step
+    (the cache key records the global batch, so it is the same run). ``fit_options`` (e.g.
+    ``use_cache``) go to :func:`course_lib.train.fit`. Returns the model in eval mode and its
+    history.
     """
     training = training or preset_training()
+    if training.batch_size % processes:
+        raise ValueError(f"the global batch {training.batch_size} of the stereo training does not "
+                         f"split evenly over {processes} processes")
     train_set, val_set = stereo_split(training, "train"), stereo_split(training, "val")
-    train_loader = DataLoader(train_set, batch_size=training.batch_size, shuffle=True)
+    train_loader = DataLoader(train_set, batch_size=training.batch_size // processes, shuffle=True)
     val_loader = DataLoader(val_set, batch_size=training.batch_size)
     config.seed_everything(0)
     model = build_model(name, training)
     optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
-    ramp = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda step: min(1.0, (step + 1) / training.warmup))
-    total_steps = training.epochs * len(train_loader)
+    total_steps = training.epochs * math.ceil(training.n_train / training.batch_size)
+    ramp = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
+        learning_rate_factor, training=training, total_steps=total_steps))
 
-    def loss_fn(model, batch):  # ramp.last_epoch counts the optimizer steps, also on resume
-        weights = (scheduled_weights(min(1.0, ramp.last_epoch / total_steps)) if model.training
-                   else FINAL_WEIGHTS)
-        predictions = model.multiscale(batch["left"], batch["right"])
-        return multiscale_disparity_l1(predictions, batch["disparity"], None, weights)
-
-    history = fit(model, train_loader, val_loader, loss_fn, optimizer, training.epochs,
+    history = fit(model, train_loader, val_loader, ScheduledDisparityLoss(ramp, total_steps),
+                  optimizer, training.epochs,
                   metrics={"epe": disparity_epe}, scheduler=ramp,
                   clip_grad_norm=training.clip_grad_norm,
                   early_stopping=EarlyStopping(patience=training.epochs + 1, monitor="val_epe"),
                   checkpoint=name.lower(), progress=progress,
-                  run_config={**asdict(training), "schedule": LOSS_WEIGHT_SCHEDULE})
+                  run_config={**asdict(training), "schedule": LOSS_WEIGHT_SCHEDULE},
+                  **fit_options)
     return model.eval(), history
+
+
+def train_all(training: StereoTraining | None = None, processes: int = 1,
+              **fit_options) -> dict[str, StereoNet]:
+    """Train (or reload) the notebook's two runs (:data:`RUNS`) in its order, with one recipe;
+    the trained models by name (``"DispNetS"``, ``"DispNetC"``)."""
+    return {name: train_dispnet(name, training, processes=processes, **fit_options)[0]
+            for name in MODELS}
 
 
 def dense_method(model: StereoNet) -> StereoMethod:
@@ -168,12 +226,44 @@ def dense_method(model: StereoNet) -> StereoMethod:
     return estimate
 
 
+def fill_holes(disparity: torch.Tensor, has_estimate: torch.Tensor) -> torch.Tensor:
+    """A sparse disparity made dense by the classic *background* fill, ``(H, W) -> (H, W)``.
+
+    Every pixel without an estimate takes the nearest estimate to its left or to its right on
+    the same row, whichever is smaller (farther away): the holes of the left-right check are
+    occlusions, and an occluded pixel belongs to the background surface beside the occluder.
+    Rows with no estimate at all (where the window leaves the image at the top and bottom)
+    then take the same rule along their column. A map with no estimate anywhere becomes 0.
+    """
+    if disparity.shape != has_estimate.shape or disparity.dim() != 2:
+        raise ValueError("fill_holes expects disparity and has_estimate of the same shape (H, W), "
+                         f"got {tuple(disparity.shape)} and {tuple(has_estimate.shape)}")
+    filled = _fill_rows(disparity.double().numpy(), has_estimate.numpy())
+    filled = _fill_rows(filled.T, np.isfinite(filled.T)).T
+    return torch.from_numpy(np.where(np.isfinite(filled), filled, 0.0)).to(disparity.dtype)
+
+
+def _fill_rows(disparity: np.ndarray, has_estimate: np.ndarray) -> np.ndarray:
+    """Row pass of :func:`fill_holes`; ``inf`` where a row has no estimate."""
+    columns = np.arange(disparity.shape[1])
+    nearest_left = np.maximum.accumulate(np.where(has_estimate, columns, -1), axis=1)
+    nearest_right = np.minimum.accumulate(
+        np.where(has_estimate, columns, columns.size)[:, ::-1], axis=1)[:, ::-1]
+    padded = np.concatenate([np.full((len(disparity), 1), np.inf),
+                             np.where(has_estimate, disparity, np.inf),
+                             np.full((len(disparity), 1), np.inf)], axis=1)
+    from_left = np.take_along_axis(padded, nearest_left + 1, axis=1)
+    from_right = np.take_along_axis(padded, nearest_right + 1, axis=1)
+    return np.minimum(from_left, from_right)
+
+
 def evaluate_stereo(method: StereoMethod, samples, threshold: float = 2.0) -> dict[str, float]:
     """Run ``method`` on every sample and score it (pooled over all valid pixels of all pairs).
 
     Returns ``epe`` and ``bad`` (fraction with error > ``threshold`` px) over the pixels the
-    method estimates, ``density``, ``bad_holes`` (bad with holes counted as bad), ``epe_all``
-    (EPE over every valid pixel, holes included with whatever value the method left there)
+    method estimates, ``density``, ``bad_holes`` (bad with holes counted as bad),
+    ``epe_dense`` and ``bad_dense`` (over every valid pixel, after :func:`fill_holes` has filled
+    the holes from the background: the same numbers as ``epe`` and ``bad`` for a dense method)
     and ``seconds`` per pair.
     """
     start = time.perf_counter()
@@ -183,18 +273,23 @@ def evaluate_stereo(method: StereoMethod, samples, threshold: float = 2.0) -> di
     target, valid = stack("disparity"), stack("valid")
     pred = torch.stack([disparity.cpu() for disparity, _ in outputs])
     pred_valid = torch.stack([estimated.cpu() for _, estimated in outputs])
+    filled = torch.stack([fill_holes(disparity, estimated) for disparity, estimated
+                          in zip(pred, pred_valid)])
     return {"epe": epe(pred, target, valid & pred_valid, kind="disparity").item(),
             "bad": bad_pixel_rate(pred, target, valid & pred_valid, threshold).item(),
             "density": density(pred_valid, valid).item(),
             "bad_holes": bad_pixel_rate(pred, target, valid, threshold, pred_valid).item(),
-            "epe_all": epe(pred, target, valid, kind="disparity").item(), "seconds": seconds}
+            "epe_dense": epe(filled, target, valid, kind="disparity").item(),
+            "bad_dense": bad_pixel_rate(filled, target, valid, threshold).item(),
+            "seconds": seconds}
 
 
 def results_table(results: dict[str, dict[str, float]], title: str) -> str:
     """The rows of :func:`evaluate_stereo` as a text table, one method per row."""
     lines = [title, f"{'method':<18}{'EPE':>7}{'bad-2':>8}{'density':>9}{'bad-2 holes':>13}"
-                    f"{'EPE all':>9}{'s/pair':>9}"]
+                    f"{'EPE dense':>11}{'bad-2 dense':>13}{'s/pair':>9}"]
     for name, row in results.items():
         lines.append(f"{name:<18}{row['epe']:>7.2f}{row['bad']:>8.3f}{row['density']:>9.3f}"
-                     f"{row['bad_holes']:>13.3f}{row['epe_all']:>9.2f}{row['seconds']:>9.3f}")
+                     f"{row['bad_holes']:>13.3f}{row['epe_dense']:>11.2f}{row['bad_dense']:>13.3f}"
+                     f"{row['seconds']:>9.3f}")
     return "\n".join(lines)

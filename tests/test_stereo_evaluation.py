@@ -1,0 +1,87 @@
+"""Notebook 05's evaluation and schedule helpers (``course_lib.experiments.stereo``).
+
+Checked against their naive definitions: the background hole fill pixel by pixel in Python,
+the learning-rate factor against the closed form of a warm-up and a cosine.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from course_lib.experiments.stereo import (FINAL_LR_FACTOR, StereoTraining, evaluate_stereo,
+                                           fill_holes, learning_rate_factor)
+
+
+def naive_fill(disparity, has):
+    """Row by row, pixel by pixel: min of the nearest estimates left and right; then columns."""
+    d = np.where(has, disparity, np.inf).astype(np.float64)
+    rows = d.copy()
+    for y in range(d.shape[0]):
+        for x in range(d.shape[1]):
+            if not has[y, x]:
+                left = [d[y, i] for i in range(x - 1, -1, -1) if has[y, i]][:1]
+                right = [d[y, i] for i in range(x + 1, d.shape[1]) if has[y, i]][:1]
+                rows[y, x] = min(left + right, default=np.inf)
+    out = rows.copy()
+    for x in range(d.shape[1]):
+        for y in range(d.shape[0]):
+            if np.isinf(rows[y, x]):
+                up = [rows[i, x] for i in range(y - 1, -1, -1) if np.isfinite(rows[i, x])][:1]
+                down = [rows[i, x] for i in range(y + 1, d.shape[0]) if np.isfinite(rows[i, x])][:1]
+                out[y, x] = min(up + down, default=np.inf)
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fill_holes_equals_the_naive_background_fill(seed):
+    rng = np.random.default_rng(seed)
+    disparity = rng.uniform(0, 30, (9, 13)).astype(np.float32)
+    has = rng.uniform(size=(9, 13)) < 0.5
+    has[rng.integers(0, 9)] = False  # a row without any estimate
+    filled = fill_holes(torch.from_numpy(disparity), torch.from_numpy(has))
+    np.testing.assert_allclose(filled.numpy(), naive_fill(disparity, has), rtol=1e-6)
+    assert torch.equal(filled[torch.from_numpy(has)], torch.from_numpy(disparity[has]))
+
+
+def test_an_occlusion_is_filled_from_the_background_not_the_occluder():
+    disparity = torch.tensor([[4.0, 4.0, 0.0, 0.0, 12.0, 12.0]])  # far | hole | near
+    has = disparity > 0
+    assert fill_holes(disparity, has).tolist() == [[4.0, 4.0, 4.0, 4.0, 12.0, 12.0]]
+
+
+def test_fill_holes_rejects_maps_of_different_shape():
+    with pytest.raises(ValueError, match=r"same shape \(H, W\).*\(2, 3\) and \(3, 2\)"):
+        fill_holes(torch.zeros(2, 3), torch.ones(3, 2, dtype=torch.bool))
+
+
+def test_dense_scores_of_a_dense_method_equal_its_own_scores():
+    rng = torch.Generator().manual_seed(0)
+    samples = [{"left": torch.rand(3, 8, 10, generator=rng), "right": torch.rand(3, 8, 10, generator=rng),
+                "disparity": 10 * torch.rand(8, 10, generator=rng),
+                "valid": torch.rand(8, 10, generator=rng) > 0.2} for _ in range(2)]
+    noisy = lambda left, right: (left[0] * 10, torch.ones(8, 10, dtype=torch.bool))
+    row = evaluate_stereo(noisy, samples)
+    assert row["density"] == 1.0 and row["bad_holes"] == pytest.approx(row["bad"])
+    assert row["epe_dense"] == pytest.approx(row["epe"]) and row["bad_dense"] == pytest.approx(row["bad"])
+
+
+def test_learning_rate_warms_up_linearly_then_follows_the_cosine_to_its_floor():
+    training = StereoTraining(size=(64, 64), n_train=8, n_val=4, n_test=4, width=0.125,
+                              max_displacement=2, epochs=1, warmup=10, decay="cosine")
+    factor = lambda step: learning_rate_factor(step, training, total_steps=110)
+    assert [factor(s) for s in (0, 4, 9)] == pytest.approx([0.1, 0.5, 1.0])
+    assert factor(10) == pytest.approx(1.0)
+    assert factor(60) == pytest.approx(FINAL_LR_FACTOR + (1 - FINAL_LR_FACTOR) * 0.5)
+    assert factor(35) == pytest.approx(FINAL_LR_FACTOR + (1 - FINAL_LR_FACTOR) * 0.5 * (1 + math.cos(math.pi / 4)))
+    assert factor(110) == pytest.approx(FINAL_LR_FACTOR) and factor(500) == pytest.approx(FINAL_LR_FACTOR)
+    constant = StereoTraining(**{**training.__dict__, "decay": "none"})
+    assert learning_rate_factor(100, constant, 110) == 1.0
+
+
+def test_an_unknown_decay_is_refused():
+    training = StereoTraining(size=(64, 64), n_train=8, n_val=4, n_test=4, width=0.125,
+                              max_displacement=2, epochs=1, warmup=1, decay="linear")
+    with pytest.raises(ValueError, match="decay must be 'none' or 'cosine', got 'linear'"):
+        learning_rate_factor(5, training, 10)
