@@ -4,12 +4,14 @@ Run as ``python benchmarks/stereo.py [--skip-synthetic]`` (``OMP_NUM_THREADS=1``
 
 1. The Middlebury "Motorcycle" pair at full resolution (741 x 500, disparity 0-64 px searched):
    EPE and bad-2 over each method's own estimates, density, bad-2 with holes counted as bad,
-   EPE over all valid pixels and seconds per pair, for the course's block matching (SAD, NCC,
+   EPE and bad-2 over all valid pixels with the holes filled from the background
+   (``experiments.stereo.fill_holes``) and seconds per pair, for the course's block matching (SAD, NCC,
    census), OpenCV's SGBM and StereoBM, and the class-preset DispNetS / DispNetC run on the pair
    shrunk by 2 (their answer doubled), as in the notebook.
 2. Seconds per pair at 500 x 741 for every method, the nets at full resolution too (a net's
    time does not depend on its weights).
-3. The held-out StereoScenes table of the notebook (class preset, 100 pairs, seed 3).
+3. The held-out StereoScenes table of the notebook (class preset, 100 pairs, seed 3), with
+   the notebook's methods (``experiments.stereo.classical_methods``) and OpenCV's StereoBM.
 
 The nets come from the checkpoint cache under ``COURSE_DATA`` (run
 ``notebooks/05_stereo_dispnet.ipynb`` in the class preset first); without it their rows are
@@ -24,9 +26,9 @@ import time
 import torch
 
 from course_lib import config
-from course_lib.classical import block_matching, sgbm, stereo_bm
+from course_lib.classical import stereo_bm
 from course_lib.datasets.real import MiddleburyMotorcycle
-from course_lib.experiments.stereo import (MODELS, build_model, dense_method, evaluate_stereo,
+from course_lib.experiments.stereo import (MODELS, build_model, classical_methods, dense_method, evaluate_stereo,
                                            preset_training, results_table, stereo_split)
 from course_lib.train import load_checkpoint
 
@@ -75,12 +77,8 @@ def main():
     args = parser.parse_args()
     training = preset_training()
     nets = {name: cached_net(name, training) for name in MODELS}
-    classical = {
-        "BM SAD": lambda l, r: block_matching(l, r, REAL_RANGE),
-        "BM NCC": lambda l, r: block_matching(l, r, REAL_RANGE, cost="ncc"),
-        "BM census": lambda l, r: block_matching(l, r, REAL_RANGE, cost="census"),
-        "SGBM": lambda l, r: sgbm(l, r, REAL_RANGE),
-        "OpenCV StereoBM": lambda l, r: stereo_bm(l, r, REAL_RANGE)}
+    classical = classical_methods(REAL_RANGE)
+    classical["OpenCV StereoBM"] = lambda l, r: stereo_bm(l, r, REAL_RANGE)
     moto = MiddleburyMotorcycle()[0]
     real_methods = dict(classical)
     real_methods.update({f"{name} (1/2)": half_resolution(dense_method(net))
@@ -102,10 +100,8 @@ def main():
     test_set = stereo_split(training, "test")
     samples = [test_set[i] for i in range(len(test_set))]
     synthetic_range = 32 if config.preset() != "tiny" else 24
-    methods = {"BM SAD": lambda l, r: block_matching(l, r, synthetic_range),
-               "BM census": lambda l, r: block_matching(l, r, synthetic_range, cost="census"),
-               "SGBM": lambda l, r: sgbm(l, r, synthetic_range),
-               "OpenCV StereoBM": lambda l, r: stereo_bm(l, r, synthetic_range)}
+    methods = classical_methods(synthetic_range)
+    methods["OpenCV StereoBM"] = lambda l, r: stereo_bm(l, r, synthetic_range)
     methods.update({name: dense_method(net) for name, net in nets.items() if net is not None})
     synthetic = {name: evaluate_stereo(method, samples) for name, method in methods.items()}
     print()

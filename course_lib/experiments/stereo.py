@@ -1,18 +1,23 @@
 """The stereo experiments of notebook 05: one definition of the DispNet training, and the table.
 
-Notebooks 06 (speed with depth) and 07 (scene flow) reuse the trained DispNetC: they call
-``train_dispnet("DispNetC")`` with the same :func:`preset_training`, which keys the same
-checkpoint, so in the class preset they reload notebook 05's run instead of training again.
+Notebook 07 (scene flow) trains its DispNetC with :func:`train_dispnet` and this module's
+:func:`preset_training` (with its own pairs, epochs and width), and
+``python -m course_lib.experiments 05`` runs :func:`train_all`, which trains (or reloads)
+exactly the notebook's two runs (:data:`RUNS`).
 
 The recipe is notebook 03's, the one that trains FlowNets reliably on a CPU: inputs
 normalised inside the model, He initialisation and zero predictors, Adam with a linear
 learning-rate warm-up, gradient clipping, the NaN guard of :func:`course_lib.train.fit`, and a
-width multiplier (``width=0.25``) for a net that trains in minutes. On top comes DispNet's
-loss-weight schedule (:mod:`course_lib.losses.disparity`). The loss uses every pixel: the
-synthetic disparity is exact also where a point is hidden in the right view (as in
-FlyingThings3D, whose disparity is dense), while the metrics count the ``valid`` pixels only.
-"""
+width multiplier (``width=0.25``) for a net that trains in minutes; then a cosine decay of the
+learning rate (:func:`learning_rate_factor`). On top comes DispNet's loss-weight schedule
+(:mod:`course_lib.losses.disparity`). The loss uses every pixel: the synthetic disparity is
+exact also where a point is hidden in the right view (as in FlyingThings3D, whose disparity is
+dense), while the metrics count the ``valid`` pixels only.
 
+Scoring (:func:`evaluate_stereo`): a classical matcher leaves holes, so its errors are reported
+over its own estimates, with its density, with holes counted as bad, and *dense*, after
+:func:`fill_holes` has filled the holes from the background.
+"""
 from __future__ import annotations
 
 import functools
@@ -26,6 +31,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from course_lib import config
+from course_lib.classical import block_matching, sgbm
 from course_lib.datasets.scenes3d import StereoScenes
 from course_lib.losses.disparity import (FINAL_WEIGHTS, LOSS_WEIGHT_SCHEDULE,
                                          multiscale_disparity_l1, scheduled_weights)
@@ -38,7 +44,7 @@ __all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "STEREO_KEYS", "StereoMethod", "
            "RenderedStereo", "stereo_split", "build_model", "learning_rate_factor", "disparity_epe",
            "ScheduledDisparityLoss",
            "train_dispnet", "train_all",
-           "dense_method", "fill_holes", "evaluate_stereo", "results_table"]
+           "classical_methods", "dense_method", "fill_holes", "evaluate_stereo", "results_table"]
 
 MODELS = ("DispNetS", "DispNetC")
 RUNS = tuple(name.lower() for name in MODELS)  # the checkpoints notebook 05 trains, in order
@@ -211,6 +217,17 @@ def train_all(training: StereoTraining | None = None, processes: int = 1,
     the trained models by name (``"DispNetS"``, ``"DispNetC"``)."""
     return {name: train_dispnet(name, training, processes=processes, **fit_options)[0]
             for name in MODELS}
+
+
+def classical_methods(max_disparity: int) -> dict[str, StereoMethod]:
+    """The classical rows of the notebook's table, each searching ``0 ... max_disparity`` px:
+    block matching with the SAD, NCC and census costs (9 x 9 windows, left-right check) and
+    OpenCV's SGBM."""
+    return {"BM SAD": functools.partial(block_matching, max_disparity=max_disparity),
+            "BM NCC": functools.partial(block_matching, max_disparity=max_disparity, cost="ncc"),
+            "BM census": functools.partial(block_matching, max_disparity=max_disparity,
+                                           cost="census"),
+            "SGBM": functools.partial(sgbm, max_disparity=max_disparity)}
 
 
 def dense_method(model: StereoNet) -> StereoMethod:
