@@ -8,8 +8,10 @@ exactly the notebook's two runs (:data:`RUNS`).
 The recipe is notebook 03's, the one that trains FlowNets reliably on a CPU: inputs
 normalised inside the model, He initialisation and zero predictors, Adam with a linear
 learning-rate warm-up, gradient clipping, the NaN guard of :func:`course_lib.train.fit`, and a
-width multiplier (``width=0.25``) for a net that trains in minutes; then a cosine decay of the
-learning rate (:func:`learning_rate_factor`). On top comes DispNet's loss-weight schedule
+width multiplier (``width=0.25``) for a net that trains in minutes (``decay="cosine"`` adds a
+cosine decay after the warm-up, :func:`learning_rate_factor`: measured on the class preset's
+pairs it helped DispNetS more than DispNetC, so the preset keeps the rate constant). On top
+comes DispNet's loss-weight schedule
 (:mod:`course_lib.losses.disparity`). The loss uses every pixel: the synthetic disparity is
 exact also where a point is hidden in the right view (as in FlyingThings3D, whose disparity is
 dense), while the metrics count the ``valid`` pixels only.
@@ -78,17 +80,17 @@ class StereoTraining:
 
 
 def preset_training() -> StereoTraining:
-    """The training of the active preset (tiny: seconds; class: 1200 steps, about 6 CPU minutes
+    """The training of the active preset (tiny: seconds; class: 900 steps, about 4.5 CPU minutes
     per net). ``max_displacement = 8`` covers ``4 D = 32`` px, above the largest disparity of
     the 128 x 192 StereoScenes (27 px: objects at 1.5 m, ``f = 137`` px, ``B = 0.3`` m)."""
     return StereoTraining(size=config.choose(tiny=(64, 128), class_=(128, 192)),
-                          n_train=config.choose(tiny=32, class_=1600),
+                          n_train=config.choose(tiny=32, class_=1200),
                           n_val=config.choose(tiny=8, class_=64),
                           n_test=config.choose(tiny=8, class_=100),
                           width=config.choose(tiny=0.125, class_=0.25),
                           max_displacement=config.choose(tiny=4, class_=8),
                           epochs=config.choose(tiny=2, class_=6),
-                          warmup=config.choose(tiny=4, class_=200), decay="cosine")
+                          warmup=config.choose(tiny=4, class_=200))
 
 
 class RenderedStereo(Dataset):
