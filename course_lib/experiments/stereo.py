@@ -8,10 +8,8 @@ exactly the notebook's two runs (:data:`RUNS`).
 The recipe is notebook 03's, the one that trains FlowNets reliably on a CPU: inputs
 normalised inside the model, He initialisation and zero predictors, Adam with a linear
 learning-rate warm-up, gradient clipping, the NaN guard of :func:`course_lib.train.fit`, and a
-width multiplier (``width=0.25``) for a net that trains in minutes (``decay="cosine"`` adds a
-cosine decay after the warm-up, :func:`learning_rate_factor`: measured on the class preset's
-pairs it helped DispNetS more than DispNetC, so the preset keeps the rate constant). On top
-comes DispNet's loss-weight schedule
+width multiplier (``width=0.25``) for a net that trains in minutes; an optional cosine decay
+(:func:`learning_rate_factor`, off in the presets). On top comes DispNet's loss-weight schedule
 (:mod:`course_lib.losses.disparity`). The loss uses every pixel: the synthetic disparity is
 exact also where a point is hidden in the right view (as in FlyingThings3D, whose disparity is
 dense), while the metrics count the ``valid`` pixels only.
