@@ -56,3 +56,13 @@ def test_train_all_caches_one_file_per_run_and_the_notebooks_calls_reload_them(s
 def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(shrunk):
     with pytest.raises(ValueError, match="global batch 4.*3 processes"):
         stereo.train_all(processes=3, use_cache=True, progress=False)
+
+
+def test_planning_lists_both_runs_as_not_cached_and_trains_nothing(shrunk, monkeypatch):
+    from course_lib.train import planning
+    trap_training(monkeypatch)
+    with planning() as plan:
+        models = stereo.train_all(use_cache=True, progress=False)
+    assert [run["name"] for run in plan] == list(stereo.RUNS)
+    assert not any(run["cached"] for run in plan) and not list(shrunk.glob("*.pt"))
+    assert list(models) == list(stereo.MODELS)
