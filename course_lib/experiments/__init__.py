@@ -17,6 +17,7 @@ NOTEBOOKS = {
     "01": ("01_cnn_basics", "course_lib.experiments.cnn"),
     "03": ("03_flownet", "course_lib.experiments.flow"),
     "04": ("04_monocular_depth", "course_lib.experiments.depth"),
+    "05": ("05_stereo_dispnet", "course_lib.experiments.stereo"),
     "06": ("06_speed_estimation", "course_lib.experiments.speed"),
     "07": ("07_scene_flow", "course_lib.experiments.sceneflow"),
     "08": ("08_path_planning", "course_lib.experiments.planning"),
