@@ -64,5 +64,3 @@ def test_planning_lists_every_run_of_an_empty_root_and_trains_nothing(notebook_r
 def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(notebook_root):
     with pytest.raises(ValueError, match="global batch 4 .* 3 processes"):
         experiment.train_flownet(processes=3, progress=False)
-    with pytest.raises(ValueError, match="train_dispnet"):
-        experiment.train_all(processes=2, progress=False)

@@ -44,7 +44,7 @@ from course_lib.metrics.sceneflow import MAPS, REGIONS, kitti_rates, kitti_scene
 from course_lib.models.flownet import FlowNetC, FlowNetS, TwoFrameFlowNet
 from course_lib.models.sceneflow import (SceneFlowNet, SceneFlowRefinement, apply_correction,
                                          refinement_inputs)
-from course_lib.train import EarlyStopping, History, fit
+from course_lib.train import EarlyStopping, History, fit, steps_per_epoch
 
 __all__ = ["RUNS", "SCENE_FLOW_KEYS", "SceneFlowTraining", "preset_training",
            "RenderedSceneFlow", "sceneflow_split", "disparity_training", "warmup_cosine",
@@ -256,7 +256,7 @@ def train_flownet(training: SceneFlowTraining | None = None, *, processes: int =
     config.seed_everything(0)
     model = build_flow_net(training)
     optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
-    total_steps = training.flow_epochs * math.ceil(len(train_set) / training.batch_size)
+    total_steps = training.flow_epochs * steps_per_epoch(len(train_set), training.batch_size)
     history = fit(model, train_loader, DataLoader(val_set, batch_size=training.batch_size),
                   functools.partial(flow_loss, crop=training.train_crop), optimizer,
                   training.flow_epochs, metrics={"epe": flow_epe},
@@ -345,7 +345,7 @@ def train_refinement(model: SceneFlowNet, training: SceneFlowTraining | None = N
     config.seed_everything(0)
     refinement = SceneFlowRefinement(training.refine_channels)
     optimizer = torch.optim.Adam(refinement.parameters(), lr=training.lr)
-    total_steps = training.refine_epochs * math.ceil(len(train_set) / training.batch_size)
+    total_steps = training.refine_epochs * steps_per_epoch(len(train_set), training.batch_size)
     history = fit(refinement, train_loader, DataLoader(val_set, batch_size=training.batch_size),
                   refinement_loss, optimizer, training.refine_epochs,
                   scheduler=_schedule(optimizer, training.warmup, total_steps),
@@ -360,16 +360,12 @@ def train_sceneflownet(training: SceneFlowTraining | None = None, *, processes: 
                        **fit_options) -> tuple[SceneFlowNet, dict[str, History]]:
     """All three stages, in :data:`RUNS` order; returns ``(SceneFlowNet with refinement,
     histories by stage)``. ``fit_options`` (``progress``, ``use_cache``, ...) go to every
-    :func:`fit` of this module; the disparity stage is notebook 05's
-    :func:`~course_lib.experiments.stereo.train_dispnet`, which takes ``progress`` only and
-    splits no batch over processes (so ``processes > 1`` is refused here)."""
+    :func:`fit`, including the disparity stage's, notebook 05's
+    :func:`~course_lib.experiments.stereo.train_dispnet`; under torchrun every stage splits
+    its global batch over the ``processes``."""
     training = training or preset_training()
-    if processes != 1:
-        raise ValueError(f"notebook 07 trains on one process (got processes={processes}): its "
-                         "disparity stage, experiments.stereo.train_dispnet, has no per-process "
-                         "batch")
     disparity_net, disparity_history = train_dispnet(
-        "DispNetC", disparity_training(training), progress=fit_options.get("progress", True))
+        "DispNetC", disparity_training(training), processes=processes, **fit_options)
     flow_net, flow_history = train_flownet(training, processes=processes, **fit_options)
     # the samples live on the CPU; fit may have trained on a GPU
     model = SceneFlowNet(flow_net.cpu().eval(), disparity_net.cpu().eval())

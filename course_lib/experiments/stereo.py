@@ -38,7 +38,7 @@ from course_lib.losses.disparity import (FINAL_WEIGHTS, LOSS_WEIGHT_SCHEDULE,
 from course_lib.metrics.flow import epe
 from course_lib.metrics.stereo import bad_pixel_rate, density
 from course_lib.models.dispnet import DispNetC, DispNetS, StereoNet
-from course_lib.train import EarlyStopping, History, fit
+from course_lib.train import EarlyStopping, History, fit, steps_per_epoch
 
 __all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "STEREO_KEYS", "StereoMethod", "StereoTraining", "preset_training",
            "RenderedStereo", "stereo_split", "build_model", "learning_rate_factor", "disparity_epe",
@@ -196,7 +196,7 @@ def train_dispnet(name: str, training: StereoTraining | None = None, *, progress
     config.seed_everything(0)
     model = build_model(name, training)
     optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
-    total_steps = training.epochs * math.ceil(training.n_train / training.batch_size)
+    total_steps = training.epochs * steps_per_epoch(training.n_train, training.batch_size)
     ramp = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
         learning_rate_factor, training=training, total_steps=total_steps))
 
