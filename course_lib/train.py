@@ -75,7 +75,7 @@ from course_lib.checkpoints import (CheckpointError, check_writable, checkpoint_
 from course_lib.fingerprint import describe, describe_loader, key_of
 
 __all__ = ["EarlyStopping", "History", "TrainingDiverged", "evaluate", "fit", "planning",
-           "run_description", "steps_per_epoch"]
+           "per_process_batch", "run_description", "steps_per_epoch"]
 
 LossFn = Callable[[torch.nn.Module, object], "torch.Tensor | dict[str, torch.Tensor]"]
 SCHEDULER_STEPS = ("batch", "epoch")
@@ -246,6 +246,18 @@ def move_to(batch, device: torch.device):
     if isinstance(batch, (list, tuple)):
         return type(batch)(move_to(value, device) for value in batch)
     return batch
+
+
+def per_process_batch(global_batch: int, processes: int) -> int:
+    """The DataLoader batch of each of ``processes`` torchrun processes: ``global_batch / P``.
+
+    The cache key records the global batch (per-process batch x processes), so a run split
+    over P processes is the same run as on one. Raises when it does not split evenly.
+    """
+    if processes < 1 or global_batch % processes:
+        raise ValueError(f"the global batch {global_batch} does not split evenly over "
+                         f"{processes} processes")
+    return global_batch // processes
 
 
 def steps_per_epoch(num_samples: int, global_batch: int, drop_last: bool = False) -> int:

@@ -22,7 +22,7 @@ from torch.utils.data import DataLoader
 from course_lib import config
 from course_lib.datasets.shapes import ShapesClassification
 from course_lib.models.cnn import LeNet
-from course_lib.train import EarlyStopping, History, fit
+from course_lib.train import EarlyStopping, History, fit, per_process_batch
 
 __all__ = ["CNNSettings", "RUNS", "batch_accuracy", "build_lenet", "cnn_settings",
            "cross_entropy", "shape_sets", "train_all", "train_lenet"]
@@ -84,11 +84,8 @@ def train_lenet(model: torch.nn.Module, train_set, val_set, settings: CNNSetting
     ``processes``: under torchrun each process loads ``settings.batch_size / processes``
     pictures per step (the cache key records the global batch, so the run is the notebook's).
     """
-    if settings.batch_size % processes:
-        raise ValueError(f"the global batch {settings.batch_size} does not split evenly over "
-                         f"{processes} processes")
-    return fit(model, DataLoader(train_set, batch_size=settings.batch_size // processes,
-                                 shuffle=True),
+    batch = per_process_batch(settings.batch_size, processes)
+    return fit(model, DataLoader(train_set, batch_size=batch, shuffle=True),
                DataLoader(val_set, batch_size=settings.val_batch_size), cross_entropy,
                torch.optim.Adam(model.parameters(), lr=settings.lr), epochs=settings.epochs,
                metrics={"accuracy": batch_accuracy},

@@ -47,7 +47,7 @@ from course_lib.models.densenet import densenet121, densenet169
 from course_lib.models.depth import (MIN_DEPTH, DenseDepth, FPNDepth, MultiScaleDepth,
                                      ResNetFCBaseline, UNetDepth)
 from course_lib.models.resnet import resnet18
-from course_lib.train import History, fit, steps_per_epoch
+from course_lib.train import History, fit, per_process_batch, steps_per_epoch
 
 __all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "DEPTH_SAMPLE_KEYS", "RUNS",
            "PreparedSet", "vertically_flipped", "build_model", "predictions", "make_loss_fn",
@@ -287,9 +287,7 @@ def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset
     :func:`course_lib.train.fit`. A :class:`PreparedSet` training set restarts its
     augmentation, so a run sees the same augmented samples whatever was trained before it.
     """
-    if settings.batch_size % processes:
-        raise ValueError(f"the global batch {settings.batch_size} does not split evenly over "
-                         f"{processes} processes")
+    batch = per_process_batch(settings.batch_size, processes)
     config.seed_everything(settings.seed)
     model = build_model(name, settings.input_size, settings.width)
     for part in freeze or ():
@@ -299,7 +297,7 @@ def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset
     if isinstance(train_set, PreparedSet):
         train_set.restart()
     generator = torch.Generator().manual_seed(settings.seed)
-    train_loader = DataLoader(train_set, batch_size=settings.batch_size // processes,
+    train_loader = DataLoader(train_set, batch_size=batch,
                               shuffle=True, drop_last=True, generator=generator)
     val_loader = DataLoader(val_set, batch_size=settings.batch_size)
     steps = settings.epochs * steps_per_epoch(len(train_set), settings.batch_size, drop_last=True)

@@ -30,7 +30,7 @@ from course_lib.detection.anchors import grid_anchors
 from course_lib.detection.boxes import box_iou
 from course_lib.detection.evaluation import mean_average_precision
 from course_lib.models.detection import RCNN, FastRCNN, FasterRCNN, default_windows
-from course_lib.train import History, fit, steps_per_epoch
+from course_lib.train import History, fit, per_process_batch, steps_per_epoch
 
 __all__ = ["DETECTORS", "RUNS", "DetectionSettings", "detection_settings", "detection_sets",
            "build_detector", "targets_of", "detection_loss", "train_detector", "train_named",
@@ -119,11 +119,9 @@ def train_detector(name: str, model: torch.nn.Module, train_set, val_set, epochs
     loads ``batch_size / processes`` images per step, and the one-cycle schedule spans the
     ``epochs * ceil(len(train_set) / batch_size)`` steps that every process takes.
     """
-    if batch_size % processes:
-        raise ValueError(f"the global batch {batch_size} does not split evenly over "
-                         f"{processes} processes")
     generator = torch.Generator().manual_seed(seed)
-    train_loader = DataLoader(train_set, batch_size=batch_size // processes, shuffle=True,
+    train_loader = DataLoader(train_set, batch_size=per_process_batch(batch_size, processes),
+                              shuffle=True,
                               collate_fn=detection_collate, generator=generator)
     val_loader = DataLoader(val_set, batch_size=batch_size, collate_fn=detection_collate)
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)

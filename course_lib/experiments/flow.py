@@ -26,7 +26,7 @@ from course_lib.datasets.flying_shapes import FlyingShapes
 from course_lib.losses.flow import multiscale_epe
 from course_lib.metrics.flow import epe
 from course_lib.models.flownet import FlowNet2CSS, FlowNetC, FlowNetS, upsample_prediction
-from course_lib.train import History, fit
+from course_lib.train import History, fit, per_process_batch
 
 __all__ = ["FlowData", "FlowSettings", "RUNS", "build_flownet", "flow_data", "flow_loss",
            "flow_settings", "linear_warmup", "stacked_on", "train_all", "train_flownet"]
@@ -90,16 +90,13 @@ def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:
     ``processes``: under torchrun the per-process batch is the global batch / ``processes``
     (the cache key records the global batch, so the run is the notebook's).
     """
-    if settings.batch_size % processes:
-        raise ValueError(f"the global batch {settings.batch_size} does not split evenly over "
-                         f"{processes} processes")
+    batch = per_process_batch(settings.batch_size, processes)  # checked before rendering
     train_seed, val_seed, test_seed = settings.seeds
     train_set = _render(settings.n_train, train_seed, settings.size)
     val_set = _render(settings.n_val, val_seed, settings.size)
     test_set = _render(settings.n_test, test_seed, settings.size)
     return FlowData(train_set, val_set, test_set,
-                    DataLoader(train_set, batch_size=settings.batch_size // processes,
-                               shuffle=True),
+                    DataLoader(train_set, batch_size=batch, shuffle=True),
                     DataLoader(val_set, batch_size=settings.val_batch_size))
 
 

@@ -44,7 +44,8 @@ from course_lib.metrics.sceneflow import MAPS, REGIONS, kitti_rates, kitti_scene
 from course_lib.models.flownet import FlowNetC, FlowNetS, TwoFrameFlowNet
 from course_lib.models.sceneflow import (SceneFlowNet, SceneFlowRefinement, apply_correction,
                                          refinement_inputs)
-from course_lib.train import EarlyStopping, History, fit, steps_per_epoch
+from course_lib.train import (EarlyStopping, History, fit, per_process_batch,
+                              steps_per_epoch)
 
 __all__ = ["RUNS", "SCENE_FLOW_KEYS", "SceneFlowTraining", "preset_training",
            "RenderedSceneFlow", "sceneflow_split", "disparity_training", "warmup_cosine",
@@ -239,10 +240,8 @@ def build_flow_net(training: SceneFlowTraining) -> TwoFrameFlowNet:
 
 def _train_loader(dataset, training: SceneFlowTraining, processes: int) -> DataLoader:
     """The shuffled training loader with each process's share of the global batch."""
-    if processes < 1 or training.batch_size % processes:
-        raise ValueError(f"the global batch {training.batch_size} does not split evenly over "
-                         f"{processes} processes")
-    return DataLoader(dataset, batch_size=training.batch_size // processes, shuffle=True)
+    return DataLoader(dataset, batch_size=per_process_batch(training.batch_size, processes),
+                      shuffle=True)
 
 
 def train_flownet(training: SceneFlowTraining | None = None, *, processes: int = 1,

@@ -44,7 +44,7 @@ from course_lib.models.speed import INVERSE_DEPTH_UNIT, FlowSpeedNet, NvidiaSpee
 from course_lib.speed import (block_split, fit_scale, geometric_speed, hsv_flow_picture,
                               random_split, speed_errors)
 from course_lib.synthetic.scenes import smooth_speed_log
-from course_lib.train import EarlyStopping, fit, steps_per_epoch
+from course_lib.train import EarlyStopping, fit, per_process_batch, steps_per_epoch
 from course_lib.transforms import NVIDIA_INPUT_SIZE, hflip
 
 __all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "FLOW_QUANTILE", "KNOTS",
@@ -250,12 +250,10 @@ def drive_data(settings: SpeedSettings, progress=None) -> tuple[DrivingSequence,
 
 def _train(model, name: str, train_set, val_set, loss_fn, settings: SpeedSettings,
            epochs: int, run_config=None, processes: int = 1, **fit_options):
-    if settings.batch_size % processes:
-        raise ValueError(f"the global batch {settings.batch_size} does not split evenly over "
-                         f"{processes} processes")
     generator = torch.Generator().manual_seed(settings.seed)
     drop_last = len(train_set) > settings.batch_size
-    train_loader = DataLoader(train_set, batch_size=settings.batch_size // processes,
+    batch = per_process_batch(settings.batch_size, processes)
+    train_loader = DataLoader(train_set, batch_size=batch,
                               shuffle=True, drop_last=drop_last, generator=generator)
     val_loader = DataLoader(val_set, batch_size=64)
     trainable = [p for p in model.parameters() if p.requires_grad]  # CSS: not its frozen stage

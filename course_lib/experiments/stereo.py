@@ -38,7 +38,8 @@ from course_lib.losses.disparity import (FINAL_WEIGHTS, LOSS_WEIGHT_SCHEDULE,
 from course_lib.metrics.flow import epe
 from course_lib.metrics.stereo import bad_pixel_rate, density
 from course_lib.models.dispnet import DispNetC, DispNetS, StereoNet
-from course_lib.train import EarlyStopping, History, fit, steps_per_epoch
+from course_lib.train import (EarlyStopping, History, fit, per_process_batch,
+                              steps_per_epoch)
 
 __all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "STEREO_KEYS", "StereoMethod", "StereoTraining", "preset_training",
            "RenderedStereo", "stereo_split", "build_model", "learning_rate_factor", "disparity_epe",
@@ -187,11 +188,9 @@ def train_dispnet(name: str, training: StereoTraining | None = None, *, progress
     history.
     """
     training = training or preset_training()
-    if training.batch_size % processes:
-        raise ValueError(f"the global batch {training.batch_size} of the stereo training does not "
-                         f"split evenly over {processes} processes")
+    batch = per_process_batch(training.batch_size, processes)  # checked before rendering
     train_set, val_set = stereo_split(training, "train"), stereo_split(training, "val")
-    train_loader = DataLoader(train_set, batch_size=training.batch_size // processes, shuffle=True)
+    train_loader = DataLoader(train_set, batch_size=batch, shuffle=True)
     val_loader = DataLoader(val_set, batch_size=training.batch_size)
     config.seed_everything(0)
     model = build_model(name, training)
