@@ -1,7 +1,7 @@
 """Notebook 05's runs from the command line: ``experiments.stereo.train_all`` (issue 17).
 
 The notebook's configuration is shrunk (``preset_training`` patched to a few tiny pairs and one
-epoch) so that both DispNets train in seconds; everything else is the notebook's.
+epoch) so that its three nets train in seconds; everything else is the notebook's.
 """
 
 import dataclasses
@@ -46,8 +46,8 @@ def test_train_all_caches_one_file_per_run_and_the_notebooks_calls_reload_them(s
         for trained, loaded in zip(models[name].state_dict().values(),
                                    again[name].state_dict().values()):
             assert torch.equal(trained, loaded)
-    # the notebook's own call (train_dispnet with the preset's training) loads as well
-    net, history = stereo.train_dispnet("DispNetC", stereo.preset_training(), use_cache=True,
+    # the notebook's own call (train_stereo_net with the preset's training) loads as well
+    net, history = stereo.train_stereo_net("DispNetC", stereo.preset_training(), use_cache=True,
                                         progress=False)
     assert len(history["val_epe"]) == 1 and isinstance(net, stereo.DispNetC)
     assert len(list(shrunk.glob("*.pt"))) == len(stereo.RUNS)
@@ -58,7 +58,7 @@ def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(shrunk
         stereo.train_all(processes=3, use_cache=True, progress=False)
 
 
-def test_planning_lists_both_runs_as_not_cached_and_trains_nothing(shrunk, monkeypatch):
+def test_planning_lists_every_run_as_not_cached_and_trains_nothing(shrunk, monkeypatch):
     from course_lib.train import planning
     trap_training(monkeypatch)
     with planning() as plan:

@@ -2,7 +2,7 @@
 
 The notebook's configuration is shrunk (``preset_training`` patched to a few 64 x 64 samples and
 one epoch per stage) so that the three runs train in seconds; everything else is the notebook's.
-The class preset is set because the disparity stage is notebook 05's ``train_dispnet``, which
+The class preset is set because the disparity stage is notebook 05's ``train_stereo_net``, which
 caches by the preset (it takes no ``use_cache``).
 """
 

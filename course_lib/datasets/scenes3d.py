@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+import cv2
 import numpy as np
 import torch
 
@@ -68,6 +69,17 @@ def add_noise(image: torch.Tensor, rng: np.random.Generator, noise_std: float) -
     return (image + noise).clamp(0, 1)
 
 
+def blur(image: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Gaussian blur of standard deviation ``sigma`` pixels (a lens out of focus), ``(3, H, W)``.
+
+    Labels stay exact: a blur moves no point, it only mixes each pixel with its neighbours."""
+    if sigma == 0:
+        return image
+    pixels = cv2.GaussianBlur(image.permute(1, 2, 0).numpy(), (0, 0), sigma,
+                              borderType=cv2.BORDER_REFLECT)
+    return torch.from_numpy(pixels).permute(2, 0, 1).contiguous()
+
+
 def brighten(image: torch.Tensor, gain_change: float) -> torch.Tensor:
     """``clip((1 + g) image, 0, 1)``: the second view or frame is brighter (``g > 0``) or darker."""
     return image if gain_change == 0 else ((1 + gain_change) * image).clamp(0, 1)
@@ -85,20 +97,28 @@ class _RenderedDataset(ProceduralDataset):
     """Common checks and state: ``num_samples``, ``size = (H, W)``, ``seed`` and the textures."""
 
     def __init__(self, num_samples: int, size: tuple[int, int], seed: int, noise_std: float,
-                 num_textures: int, brightness_change: float, transform: Callable | None):
+                 num_textures: int, brightness_change: float, transform: Callable | None,
+                 blur_sigma: float = 0.0, textureless: float = 0.0):
         super().__init__(num_samples, size, seed, transform)
         name = type(self).__name__
         noise_std = check_real(name, "noise_std", noise_std)
         brightness_change = check_real(name, "brightness_change", brightness_change)
+        blur_sigma = check_real(name, "blur_sigma", blur_sigma)
+        textureless = check_real(name, "textureless", textureless)
         if brightness_change <= -1:
             raise ValueError(f"{name} expects brightness_change > -1 (a gain 1 + g > 0), "
                              f"got {brightness_change}")
-        if noise_std < 0:
-            raise ValueError(f"{name} expects noise_std >= 0, got {noise_std}")
+        if noise_std < 0 or blur_sigma < 0:
+            raise ValueError(f"{name} expects noise_std >= 0 and blur_sigma >= 0, "
+                             f"got noise_std={noise_std}, blur_sigma={blur_sigma}")
+        if not 0 <= textureless <= 1:
+            raise ValueError(f"{name} expects textureless in [0, 1] (a fraction of the texture "
+                             f"pool), got {textureless}")
         self.noise_std, self.brightness_change = noise_std, brightness_change
+        self.blur_sigma, self.textureless = blur_sigma, textureless
         self.textures = texture_pool(np.random.default_rng([self.seed, TEXTURE_POOL_KEY]),
                                      check_count(name, "num_textures", num_textures, 1),
-                                     texture_side(self.size))
+                                     texture_side(self.size), textureless)
 
 
 class IndoorScenes(_RenderedDataset):
@@ -159,13 +179,21 @@ class StereoScenes(_RenderedDataset):
         num_samples, size, seed, noise_std, num_textures, transform: as for ``IndoorScenes``.
         baseline: metres between the camera centres.
         brightness_change: gain ``g`` on the right image, ``clip((1 + g) right)``.
+        blur_sigma: Gaussian blur (pixels) of the right image, a lens out of focus.
+        textureless: fraction of the texture pool made nearly flat
+            (:func:`course_lib.synthetic.scenes.texture_pool`).
+
+    The real-camera nuisances (``brightness_change``, ``blur_sigma``, ``noise_std``,
+    ``textureless``) change the pictures only: scene ``i`` has the same geometry and labels
+    with and without them. The right image is blurred, then brightened, then both get noise.
     """
 
     def __init__(self, num_samples: int, size: tuple[int, int] = (96, 128), seed: int = 0, *,
                  baseline: float = 0.3, brightness_change: float = 0.0, noise_std: float = 0.0,
-                 num_textures: int = 96, transform: Callable | None = None):
+                 blur_sigma: float = 0.0, textureless: float = 0.0, num_textures: int = 96,
+                 transform: Callable | None = None):
         super().__init__(num_samples, size, seed, noise_std, num_textures, brightness_change,
-                         transform)
+                         transform, blur_sigma, textureless)
         self.baseline = check_real("StereoScenes", "baseline", baseline)
         if self.baseline <= 0:
             raise ValueError(f"StereoScenes expects baseline > 0 metres, got {baseline}")
@@ -179,7 +207,8 @@ class StereoScenes(_RenderedDataset):
         flow, valid = correspondence(left, right_view, right)
         return self._finish({
             "left": add_noise(left.image, rng, self.noise_std),
-            "right": add_noise(brighten(right.image, self.brightness_change), rng, self.noise_std),
+            "right": add_noise(brighten(blur(right.image, self.blur_sigma), self.brightness_change),
+                               rng, self.noise_std),
             "disparity": -flow[0], "valid": valid, "depth": left.depth.float(),
             "camera": camera_dict(view.camera, self.baseline)}, rng)
 

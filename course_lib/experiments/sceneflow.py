@@ -6,7 +6,7 @@ so the class preset caches it; :func:`train_all` runs them for ``python -m cours
 07``):
 
 1. the disparity network: notebook 05's DispNetC, trained by notebook 05's own function
-   (:func:`course_lib.experiments.stereo.train_dispnet`) on StereoScenes pairs of the crop size,
+   (:func:`course_lib.experiments.stereo.train_stereo_net`) on StereoScenes pairs of the crop size,
    with this notebook's pairs, epochs, width and warm-up (:func:`disparity_training`, written
    out field by field so that a change of notebook 05's preset does not change this run);
 2. the flow network: notebook 03's FlowNetS or FlowNetC (``flow_architecture``) trained on
@@ -36,7 +36,7 @@ from torch.utils.data import DataLoader, Dataset
 from course_lib import config
 from course_lib.classical import dis, sgbm
 from course_lib.datasets.scenes3d import SceneFlowScenes
-from course_lib.experiments.stereo import StereoTraining, train_dispnet
+from course_lib.experiments.stereo import StereoTraining, train_stereo_net
 from course_lib.geometry import backward_warp, pixel_grid
 from course_lib.losses.flow import multiscale_epe, robust_epe
 from course_lib.metrics.flow import epe
@@ -360,10 +360,10 @@ def train_sceneflownet(training: SceneFlowTraining | None = None, *, processes: 
     """All three stages, in :data:`RUNS` order; returns ``(SceneFlowNet with refinement,
     histories by stage)``. ``fit_options`` (``progress``, ``use_cache``, ...) go to every
     :func:`fit`, including the disparity stage's, notebook 05's
-    :func:`~course_lib.experiments.stereo.train_dispnet`; under torchrun every stage splits
+    :func:`~course_lib.experiments.stereo.train_stereo_net`; under torchrun every stage splits
     its global batch over the ``processes``."""
     training = training or preset_training()
-    disparity_net, disparity_history = train_dispnet(
+    disparity_net, disparity_history = train_stereo_net(
         "DispNetC", disparity_training(training), processes=processes, **fit_options)
     flow_net, flow_history = train_flownet(training, processes=processes, **fit_options)
     # the samples live on the CPU; fit may have trained on a GPU

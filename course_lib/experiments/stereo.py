@@ -1,16 +1,25 @@
-"""The stereo experiments of notebook 05: one definition of the DispNet training, and the table.
+"""The stereo experiments of notebook 05: one definition of the training of its three nets, and
+the tables.
 
-Notebook 07 (scene flow) trains its DispNetC with :func:`train_dispnet` and this module's
+Notebook 07 (scene flow) trains its DispNetC with :func:`train_stereo_net` and this module's
 :func:`preset_training` (with its own pairs, epochs and width), and
 ``python -m course_lib.experiments 05`` runs :func:`train_all`, which trains (or reloads)
-exactly the notebook's two runs (:data:`RUNS`).
+exactly the notebook's three runs (:data:`RUNS`): DispNetS, DispNetC and CostVolumeStereo.
+
+Clean and hard scenes. The "hard" pairs are the same kind of StereoScenes seen by imperfect
+cameras (:data:`HARD_CAMERA`: a gain difference between the views, sensor noise, a blurred
+right view, a quarter of the surfaces nearly textureless). ``hard_fraction`` of the training
+and validation pairs are hard; the test split comes twice, clean and hard, with the same
+scenes, so that the two tables differ only by the cameras.
 
 The recipe is notebook 03's, the one that trains FlowNets reliably on a CPU: inputs
 normalised inside the model, He initialisation and zero predictors, Adam with a linear
 learning-rate warm-up, gradient clipping, the NaN guard of :func:`course_lib.train.fit`, and a
-width multiplier (``width=0.25``) for a net that trains in minutes; an optional cosine decay
-(:func:`learning_rate_factor`, off in the presets). On top comes DispNet's loss-weight schedule
-(:mod:`course_lib.losses.disparity`). The loss uses every pixel: the synthetic disparity is
+width multiplier (``width=0.25``) for a net that trains in minutes, and a cosine decay of
+the learning rate after the warm-up (:func:`learning_rate_factor`; ``decay="none"`` keeps it
+constant). On top comes DispNet's loss-weight schedule
+(:mod:`course_lib.losses.disparity`); CostVolumeStereo has its own two-term smooth-L1 loss
+(:func:`course_lib.losses.disparity.cascade_disparity_loss`). The losses use every pixel: the synthetic disparity is
 exact also where a point is hidden in the right view (as in FlyingThings3D, whose disparity is
 dense), while the metrics count the ``valid`` pixels only.
 
@@ -28,27 +37,34 @@ from typing import Callable
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
 from course_lib import config
 from course_lib.classical import block_matching, sgbm
 from course_lib.datasets.scenes3d import StereoScenes
-from course_lib.losses.disparity import (FINAL_WEIGHTS, LOSS_WEIGHT_SCHEDULE,
-                                         multiscale_disparity_l1, scheduled_weights)
+from course_lib.losses.disparity import (CASCADE_WEIGHTS, FINAL_WEIGHTS, LOSS_WEIGHT_SCHEDULE,
+                                         cascade_disparity_loss, multiscale_disparity_l1,
+                                         scheduled_weights)
 from course_lib.metrics.flow import epe
 from course_lib.metrics.stereo import bad_pixel_rate, density
+from course_lib.models.costvolume import CostVolumeStereo
 from course_lib.models.dispnet import DispNetC, DispNetS, StereoNet
 from course_lib.train import (EarlyStopping, History, fit, per_process_batch,
                               steps_per_epoch)
 
-__all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "STEREO_KEYS", "StereoMethod", "StereoTraining", "preset_training",
-           "RenderedStereo", "stereo_split", "build_model", "learning_rate_factor", "disparity_epe",
-           "ScheduledDisparityLoss",
-           "train_dispnet", "train_all",
+__all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "STEREO_KEYS", "HARD_CAMERA", "StereoMethod",
+           "StereoTraining", "preset_training", "RenderedStereo", "stereo_split", "build_model",
+           "learning_rate_factor", "disparity_epe", "ScheduledDisparityLoss", "CascadeLoss",
+           "train_stereo_net", "train_all",
            "classical_methods", "dense_method", "fill_holes", "evaluate_stereo", "results_table"]
 
-MODELS = ("DispNetS", "DispNetC")
+MODELS = ("DispNetS", "DispNetC", "CostVolumeStereo")
 RUNS = tuple(name.lower() for name in MODELS)  # the checkpoints notebook 05 trains, in order
+# Real-camera nuisances of the hard scenes (StereoScenes options): the right view 20 % brighter,
+# sensor noise of 3 % of the range, the right lens out of focus (sigma 1 px), and a quarter of
+# the textures nearly flat. Measured on 20 held-out pairs (128 x 192), census block matching
+# goes from 0.48 to 3.38 px dense EPE and SGBM from 0.90 to 2.19 px.
+HARD_CAMERA = {"brightness_change": 0.2, "noise_std": 0.03, "blur_sigma": 1.0, "textureless": 0.25}
 STEREO_KEYS = ("left", "right", "disparity", "valid")
 FINAL_LR_FACTOR = 0.02  # the cosine decay ends at lr / 50
 StereoMethod = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
@@ -59,8 +75,11 @@ class StereoTraining:
     """Everything that defines a DispNet run (and keys its checkpoint).
 
     ``size = (H, W)`` of the StereoScenes pairs (multiples of 64), ``width`` the channel
-    multiplier, ``max_displacement`` DispNetC's correlation ``D`` in 1/4-resolution pixels (it
-    covers disparities up to ``4 D`` input pixels), ``warmup`` in optimizer steps.
+    multiplier of the DispNets, ``max_displacement`` DispNetC's correlation ``D`` in
+    1/4-resolution pixels (it covers disparities up to ``4 D`` input pixels, and so does
+    CostVolumeStereo's volume), ``warmup`` in optimizer steps, ``hard_fraction`` the share of
+    training and validation pairs rendered with :data:`HARD_CAMERA`, ``seed`` the seed of the
+    initial weights and the batch order.
     """
 
     size: tuple[int, int]
@@ -76,20 +95,25 @@ class StereoTraining:
     clip_grad_norm: float = 10.0
     decay: str = "none"  # after the warm-up: "none" (constant) or "cosine" (to lr / 50 at the end)
     seeds: tuple[int, int, int] = (1, 2, 3)  # train, validation, test
+    hard_fraction: float = 0.0
+    seed: int = 0  # initial weights and batch order (``seeds`` pick the scenes)
 
 
 def preset_training() -> StereoTraining:
-    """The training of the active preset (tiny: seconds; class: 900 steps, about 4.5 CPU minutes
-    per net). ``max_displacement = 8`` covers ``4 D = 32`` px, above the largest disparity of
-    the 128 x 192 StereoScenes (27 px: objects at 1.5 m, ``f = 137`` px, ``B = 0.3`` m)."""
+    """The training of the active preset (tiny: seconds; class: 1500 steps with a warm-up and a
+    cosine decay, about 4 CPU minutes per DispNet and 10 for CostVolumeStereo, on pairs half
+    clean, half hard).
+    ``max_displacement = 8`` covers ``4 D = 32`` px, above the largest disparity of the
+    128 x 192 StereoScenes (27 px: objects at 1.5 m, ``f = 137`` px, ``B = 0.3`` m)."""
     return StereoTraining(size=config.choose(tiny=(64, 128), class_=(128, 192)),
                           n_train=config.choose(tiny=32, class_=1200),
                           n_val=config.choose(tiny=8, class_=64),
                           n_test=config.choose(tiny=8, class_=100),
                           width=config.choose(tiny=0.125, class_=0.25),
                           max_displacement=config.choose(tiny=4, class_=8),
-                          epochs=config.choose(tiny=2, class_=6),
-                          warmup=config.choose(tiny=4, class_=200))
+                          epochs=config.choose(tiny=2, class_=10),
+                          warmup=config.choose(tiny=4, class_=200),
+                          decay="cosine", hard_fraction=0.5)
 
 
 class RenderedStereo(Dataset):
@@ -109,25 +133,40 @@ class RenderedStereo(Dataset):
         return self._samples[index]
 
 
-@functools.lru_cache(maxsize=6)
+@functools.lru_cache(maxsize=8)
 def stereo_split(training: StereoTraining, split: str) -> RenderedStereo:
-    """``"train"``, ``"val"`` or ``"test"``: disjoint StereoScenes sets (different seeds).
+    """``"train"``, ``"val"``, ``"test"`` or ``"test_hard"``: StereoScenes sets with disjoint
+    scenes (different seeds), except that ``"test_hard"`` is the test scenes seen with
+    :data:`HARD_CAMERA`.
 
-    Kept in memory, so that both nets of a notebook train on one rendering of the same pairs."""
-    splits = ("train", "val", "test")
+    In ``"train"`` and ``"val"`` the pairs ``i`` with ``floor((i + 1) h) > floor(i h)``
+    (``h = training.hard_fraction``; every second pair for ``h = 1/2``) are hard. Kept in
+    memory, so that all nets of a notebook train on one rendering of the same pairs."""
+    splits = ("train", "val", "test", "test_hard")
     if split not in splits:
         raise ValueError(f"split must be one of {splits}, got {split!r}")
-    index = splits.index(split)
+    index = min(splits.index(split), 2)
     count = (training.n_train, training.n_val, training.n_test)[index]
-    return RenderedStereo(StereoScenes(count, size=training.size, seed=training.seeds[index]))
+    scenes = functools.partial(StereoScenes, count, size=training.size, seed=training.seeds[index])
+    if split == "test_hard":
+        return RenderedStereo(scenes(**HARD_CAMERA))
+    if split == "test" or training.hard_fraction == 0:
+        return RenderedStereo(scenes())
+    fraction = training.hard_fraction
+    hard = [i for i in range(count) if math.floor((i + 1) * fraction) > math.floor(i * fraction)]
+    clean = sorted(set(range(count)) - set(hard))
+    return RenderedStereo(ConcatDataset([Subset(scenes(), clean), Subset(scenes(**HARD_CAMERA), hard)]))
 
 
-def build_model(name: str, training: StereoTraining) -> StereoNet:
-    """``"DispNetS"`` or ``"DispNetC"`` at the training's width (and correlation range)."""
+def build_model(name: str, training: StereoTraining) -> StereoNet | CostVolumeStereo:
+    """``"DispNetS"`` or ``"DispNetC"`` at the training's width (and correlation range), or
+    ``"CostVolumeStereo"`` with the same range, ``4 D`` pixels."""
     if name == "DispNetS":
         return DispNetS(width=training.width)
     if name == "DispNetC":
         return DispNetC(width=training.width, max_displacement=training.max_displacement)
+    if name == "CostVolumeStereo":
+        return CostVolumeStereo(max_disparity=4 * training.max_displacement)
     raise ValueError(f"unknown stereo model {name!r}; expected one of {MODELS}")
 
 
@@ -176,12 +215,27 @@ class ScheduledDisparityLoss:
                 "schedule": LOSS_WEIGHT_SCHEDULE}
 
 
-def train_dispnet(name: str, training: StereoTraining | None = None, *, progress: bool = True,
-                  processes: int = 1, **fit_options) -> tuple[StereoNet, History]:
-    """Train (or, in the class preset, reload) DispNetS or DispNetC on StereoScenes.
+class CascadeLoss:
+    """CostVolumeStereo's loss: :func:`~course_lib.losses.disparity.cascade_disparity_loss` of
+    its ``[refined, coarse]`` disparities (the same in training and in validation)."""
 
-    The checkpoint is named after the model in lower case (``"dispnetc"``); the best epoch is
-    chosen by the validation EPE, since the training loss changes with the weight schedule.
+    def __call__(self, model: CostVolumeStereo, batch: dict) -> torch.Tensor:
+        return cascade_disparity_loss(model.multiscale(batch["left"], batch["right"]),
+                                      batch["disparity"], model.max_disparity)
+
+    def describe(self) -> dict:
+        return {"call": type(self).__call__, "weights": CASCADE_WEIGHTS}
+
+
+def train_stereo_net(name: str, training: StereoTraining | None = None, *, progress: bool = True,
+                     processes: int = 1, **fit_options) -> tuple[StereoNet | CostVolumeStereo, History]:
+    """Train (or, in the class preset, reload) one of :data:`MODELS` on StereoScenes.
+
+    The DispNets learn with their multi-scale L1 loss and its weight schedule
+    (:class:`ScheduledDisparityLoss`), CostVolumeStereo with :class:`CascadeLoss`; everything
+    else (pairs, steps, optimizer, warm-up) is the same. The checkpoint is named after the
+    model in lower case (``"dispnetc"``); the best epoch is chosen by the validation EPE, since
+    the DispNets' training loss changes with the weight schedule.
     ``processes``: under torchrun each process loads ``batch_size / processes`` pairs per step
     (the cache key records the global batch, so it is the same run). ``fit_options`` (e.g.
     ``use_cache``) go to :func:`course_lib.train.fit`. Returns the model in eval mode and its
@@ -192,15 +246,15 @@ def train_dispnet(name: str, training: StereoTraining | None = None, *, progress
     train_set, val_set = stereo_split(training, "train"), stereo_split(training, "val")
     train_loader = DataLoader(train_set, batch_size=batch, shuffle=True)
     val_loader = DataLoader(val_set, batch_size=training.batch_size)
-    config.seed_everything(0)
+    config.seed_everything(training.seed)
     model = build_model(name, training)
     optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
     total_steps = training.epochs * steps_per_epoch(training.n_train, training.batch_size)
     ramp = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
         learning_rate_factor, training=training, total_steps=total_steps))
 
-    history = fit(model, train_loader, val_loader, ScheduledDisparityLoss(ramp, total_steps),
-                  optimizer, training.epochs,
+    loss = CascadeLoss() if name == "CostVolumeStereo" else ScheduledDisparityLoss(ramp, total_steps)
+    history = fit(model, train_loader, val_loader, loss, optimizer, training.epochs,
                   metrics={"epe": disparity_epe}, scheduler=ramp,
                   clip_grad_norm=training.clip_grad_norm,
                   early_stopping=EarlyStopping(patience=training.epochs + 1, monitor="val_epe"),
@@ -211,10 +265,10 @@ def train_dispnet(name: str, training: StereoTraining | None = None, *, progress
 
 
 def train_all(training: StereoTraining | None = None, processes: int = 1,
-              **fit_options) -> dict[str, StereoNet]:
-    """Train (or reload) the notebook's two runs (:data:`RUNS`) in its order, with one recipe;
-    the trained models by name (``"DispNetS"``, ``"DispNetC"``)."""
-    return {name: train_dispnet(name, training, processes=processes, **fit_options)[0]
+              **fit_options) -> dict[str, StereoNet | CostVolumeStereo]:
+    """Train (or reload) the notebook's three runs (:data:`RUNS`) in its order; the trained
+    models by name (``"DispNetS"``, ``"DispNetC"``, ``"CostVolumeStereo"``)."""
+    return {name: train_stereo_net(name, training, processes=processes, **fit_options)[0]
             for name in MODELS}
 
 
@@ -229,7 +283,7 @@ def classical_methods(max_disparity: int) -> dict[str, StereoMethod]:
             "SGBM": functools.partial(sgbm, max_disparity=max_disparity)}
 
 
-def dense_method(model: StereoNet) -> StereoMethod:
+def dense_method(model: StereoNet | CostVolumeStereo) -> StereoMethod:
     """A trained net as a stereo method ``(left, right) -> (disparity (H, W), valid (H, W))``
     (dense: every pixel has an estimate)."""
     model.eval()

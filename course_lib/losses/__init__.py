@@ -12,5 +12,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
               "scale_invariant_log_loss", "dense_depth_loss", "PIXEL_LOSSES", "PAPER_BETA",
               "CODE_BETA"],
     "ssim": ["ssim", "ssim_map"],
-    "disparity": ["multiscale_disparity_l1", "scheduled_weights"],
+    "disparity": ["multiscale_disparity_l1", "scheduled_weights", "cascade_disparity_loss"],
 })

@@ -40,7 +40,8 @@ import torch
 from course_lib.losses.flow import downsample_target
 from course_lib.conventions import DIV_DISPARITY
 
-__all__ = ["LOSS_WEIGHT_SCHEDULE", "FINAL_WEIGHTS", "scheduled_weights", "multiscale_disparity_l1"]
+__all__ = ["LOSS_WEIGHT_SCHEDULE", "FINAL_WEIGHTS", "scheduled_weights", "multiscale_disparity_l1",
+           "CASCADE_WEIGHTS", "cascade_disparity_loss"]
 
 LOSS_WEIGHT_SCHEDULE = (  # (fraction of the training steps from which it applies, weights pr1..pr6)
     (0.00, (0.0, 0.0, 0.0, 0.2, 0.6, 1.0)),
@@ -91,4 +92,43 @@ def multiscale_disparity_l1(predictions: list[torch.Tensor], disparity: torch.Te
         target, fraction = downsample_target(disparity, valid, tuple(prediction.shape[-2:]))
         error = (prediction - target / div_disparity).abs()[:, 0]
         total = total + weight * (error * fraction).sum() / fraction.sum().clamp(min=1e-6)
+    return total
+
+
+CASCADE_WEIGHTS = (1.0, 0.5)  # the refined and the coarse disparity of a CostVolumeStereo
+
+
+def cascade_disparity_loss(predictions: list[torch.Tensor], disparity: torch.Tensor,
+                           max_disparity: float,
+                           weights: tuple[float, ...] = CASCADE_WEIGHTS) -> torch.Tensor:
+    """Smooth-L1 loss of full-resolution disparities (a cost-volume net's ``[refined, coarse]``).
+
+    .. math:: L = \\sum_s \\lambda_s \\, \\frac{1}{|M|} \\sum_{x \\in M} h(\\hat d_s(x) - d(x)),
+              \\qquad h(e) = \\begin{cases} e^2 / 2 & |e| < 1 \\\\ |e| - 1/2 & \\text{else}\\end{cases}
+
+    in pixels (PSMNet's loss, Chang & Chen 2018, Eq. 2), over the pixels
+    :math:`M = \\{x : d(x) \\le d_{max}\\}` whose disparity the volume can represent (every
+    pixel counts, occluded ones too: the synthetic disparity is exact there). The coarse term
+    keeps the volume itself honest, so that the refinement corrects it instead of replacing it.
+
+    Args:
+        predictions: ``[refined, coarse]`` (or any list), each ``(B, 1, H, W)`` pixels.
+        disparity: ground truth ``(B, H, W)`` or ``(B, 1, H, W)`` pixels.
+        max_disparity: the net's largest disparity ``d_max``.
+        weights: one per prediction.
+    """
+    if disparity.dim() == 3:
+        disparity = disparity.unsqueeze(1)
+    if len(predictions) != len(weights):
+        raise ValueError(f"got {len(predictions)} predictions but {len(weights)} weights")
+    for prediction in predictions:
+        if prediction.shape != disparity.shape:
+            raise ValueError(f"each prediction must have the shape of the disparity "
+                             f"{tuple(disparity.shape)}, got {tuple(prediction.shape)}")
+    inside = disparity <= max_disparity
+    count = inside.sum().clamp(min=1)
+    total = disparity.new_zeros(())
+    for prediction, weight in zip(predictions, weights):
+        error = torch.nn.functional.smooth_l1_loss(prediction, disparity, reduction="none", beta=1.0)
+        total = total + weight * (error * inside).sum() / count
     return total

@@ -17,6 +17,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
               "MIN_DEPTH"],
     "detection": ["RCNN", "FastRCNN", "FasterRCNN"],
     "dispnet": ["DispNetC", "DispNetS"],
+    "costvolume": ["CostVolumeStereo"],
     "sceneflow": ["SceneFlowNet", "SceneFlowRefinement"],
     "speed": ["FlowSpeedNet", "NvidiaSpeedNet"],
 })

@@ -183,10 +183,12 @@ class TwoViewNet(nn.Module):
     Subclasses implement ``multiscale(view1, view2)`` (a list of predictions, finest first, for
     sizes that are multiples of 64) and ``upsample(finest)`` (the finest prediction brought to
     the input resolution, in pixels). In eval mode the views are padded on the right and bottom
-    (replicating the border) up to the next multiple of 64, and the result is cropped back.
+    (replicating the border) up to the next multiple of ``multiple`` (64 for the six stride-2
+    levels of FlowNet and DispNet), and the result is cropped back.
     """
 
     network = "two-view network"  # the name that error messages use
+    multiple = MULTIPLE  # training sizes must be multiples of it; eval pads up to it
 
     def multiscale(self, view1: torch.Tensor, view2: torch.Tensor) -> list[torch.Tensor]:
         raise NotImplementedError
@@ -205,8 +207,8 @@ class TwoViewNet(nn.Module):
         if not self.training:
             return self.estimate(view1, view2)
         height, width = view1.shape[-2:]
-        if height % MULTIPLE or width % MULTIPLE:
-            raise ValueError(f"training needs H and W that are multiples of {MULTIPLE}, got "
+        if height % self.multiple or width % self.multiple:
+            raise ValueError(f"training needs H and W that are multiples of {self.multiple}, got "
                              f"{height}x{width}; crop the training samples (eval pads itself)")
         return self.multiscale(view1, view2)
 
@@ -214,7 +216,7 @@ class TwoViewNet(nn.Module):
         """The full-resolution prediction ``(B, C, H, W)`` in pixels for views of any size."""
         self._check_views(view1, view2)
         height, width = view1.shape[-2:]
-        pad = (0, -width % MULTIPLE, 0, -height % MULTIPLE)
+        pad = (0, -width % self.multiple, 0, -height % self.multiple)
         view1, view2 = (F.pad(view, pad, mode="replicate") for view in (view1, view2))
         return self.upsample(self.multiscale(view1, view2)[0])[..., :height, :width]
 

@@ -22,7 +22,7 @@ from course_lib.synthetic.world import (DTYPE, Faces, Motion, Scene, TextureAtla
                                         look_at, random_rotation, rectangle, rotation)
 
 __all__ = ["NYU_HORIZONTAL_FOV", "NYU_DEPTH_RANGE", "STEREO_HORIZONTAL_FOV", "STEREO_DEPTH_RANGE",
-           "DRIVING_HORIZONTAL_FOV", "texture_side", "texture_pool", "indoor_room",
+           "DRIVING_HORIZONTAL_FOV", "TEXTURELESS_CONTRAST", "texture_side", "texture_pool", "indoor_room",
            "floating_objects", "random_motion", "moved_camera", "SpeedProfile", "speed_profile",
            "DrivingRoute", "driving_textures"]
 
@@ -36,13 +36,27 @@ def texture_side(size: tuple[int, int]) -> int:
     return int(min(256, max(32, 2 ** round(math.log2(size[1] / 2)))))
 
 
-def texture_pool(rng: np.random.Generator, count: int, side: int) -> TextureAtlas:
+TEXTURELESS_CONTRAST = 0.03  # a "textureless" surface keeps 3 % of its texture's contrast
+
+
+def texture_pool(rng: np.random.Generator, count: int, side: int,
+                 textureless: float = 0.0) -> TextureAtlas:
     """``count`` textures of ``side x side`` from ``random_texture``, with their mipmaps.
 
     A dataset draws its pool once (from its seed) and every scene picks its surfaces' textures
     from it: drawing fresh textures for each scene would cost more than rendering it.
+    ``textureless``: the fraction of the pool (the first ``round(textureless * count)``
+    textures, which are random anyway) made nearly flat, ``t' = m + 0.03 (t - m)`` with ``m``
+    the texture's mean colour: painted walls, sky, a car's paint, where a matcher has nothing
+    to match. The draws are the same for every ``textureless``, so only those textures change.
     """
-    return TextureAtlas([random_texture(rng, (side, side)) for _ in range(count)])
+    if not 0.0 <= textureless <= 1.0:
+        raise ValueError(f"textureless must be a fraction in [0, 1], got {textureless}")
+    textures = [random_texture(rng, (side, side)) for _ in range(count)]
+    for index in range(round(textureless * count)):
+        mean = textures[index].mean(axis=(0, 1), keepdims=True)
+        textures[index] = mean + TEXTURELESS_CONTRAST * (textures[index] - mean)
+    return TextureAtlas(textures)
 
 
 # --- Indoor rooms (depth) -------------------------------------------------------------------
