@@ -1,7 +1,7 @@
 """Notebook 03's runs from the command line, and sharing them with a class (issue 17).
 
 The notebook's configuration is shrunk (``flow_settings`` patched to a few samples and one
-epoch) so that the four FlowNet runs train in seconds; everything else is the notebook's.
+epoch) so that the five flow runs train in seconds; everything else is the notebook's.
 """
 
 import dataclasses
@@ -66,10 +66,10 @@ def test_an_imported_cache_makes_the_notebook_load_instead_of_training(trained_a
                                                                        monkeypatch):
     student = use_root(monkeypatch, tmp_path / "student")
     imported = import_cache(trained_archive)
-    assert len(imported) == 4 and all((student / "checkpoints" / f).is_file() for f in imported)
+    assert len(imported) == len(flow.RUNS) and all((student / "checkpoints" / f).is_file() for f in imported)
     trap_training(monkeypatch)
     models = flow.train_all(use_cache=True, progress=False)
-    assert set(models) == {"FlowNetS", "FlowNetC", "FlowNet2-CSS"}
+    assert set(models) == {"FlowNetS", "FlowNetC", "FlowNet2-CSS", "PWCNet"}
 
 
 def rewrite(archive, target, change):

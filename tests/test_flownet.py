@@ -142,3 +142,21 @@ def test_nan_guard_stops_a_diverging_flownet_run():
     optimizer = torch.optim.SGD(model.parameters(), lr=1e8)  # far beyond any stable step
     with pytest.raises(TrainingDiverged):
         fit(model, loader, loader, flow_loss, optimizer, epochs=3, device="cpu", progress=False)
+
+
+def test_notebook_03s_data_interleave_hard_pairs_with_the_same_flows():
+    """Half of the training pairs (every second one) are seen with HARD_FLOW; the hard test set
+    is the clean test scenes with the same flows and other pixels."""
+    from course_lib.datasets import FlyingShapes
+    from course_lib.experiments.flow import HARD_FLOW, FlowSettings, flow_data
+
+    settings = FlowSettings(size=(32, 32), n_train=4, n_val=2, n_test=2, width=0.125,
+                            displacement=2, epochs=1, stage_epochs=1, warmup=2)
+    data = flow_data(settings)
+    clean = FlyingShapes(4, size=(32, 32), seed=settings.seeds[0])
+    hard = FlyingShapes(4, size=(32, 32), seed=settings.seeds[0], **HARD_FLOW)
+    for i, expected in enumerate([clean[0], hard[1], clean[2], hard[3]]):
+        assert torch.equal(data.train_set[i]["image2"], expected["image2"])
+    for clean_pair, hard_pair in zip(data.test_set, data.test_hard_set):
+        assert torch.equal(clean_pair["flow"], hard_pair["flow"])
+        assert (clean_pair["image2"] - hard_pair["image2"]).abs().mean() > 0.01

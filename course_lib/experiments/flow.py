@@ -1,21 +1,25 @@
-"""The learned-flow experiments of notebook 03: FlowNetS, FlowNetC and FlowNet2-CSS.
+"""The learned-flow experiments of notebook 03: FlowNetS, FlowNetC, FlowNet2-CSS and PWCNet.
 
 One definition of the training configuration, shared by the notebook, the command line
 (``python -m course_lib.experiments 03``) and ``benchmarks/flownet.py``, so that the runs the
 command line trains are the very cache entries the notebook reloads:
 
 * :func:`flow_settings`: the sizes of the active preset (:class:`FlowSettings`);
-* :func:`flow_data`: the FlyingShapes training, validation and test sets, rendered once;
+* :func:`flow_data`: the FlyingShapes training, validation and test sets, rendered once; half
+  of the training and validation pairs, and a second copy of the test scenes, are seen by
+  imperfect cameras (:data:`HARD_FLOW`);
 * :func:`flow_loss`: the multi-scale EPE and the full-resolution EPE from one forward pass;
 * :func:`train_flownet`: Adam with a linear learning-rate warm-up and gradient clipping
   (the recipe of notebook 03, section 5) through :func:`course_lib.train.fit`;
 * :func:`stacked_on`: FlowNet2-CSS on top of a trained FlowNetC;
-* :func:`train_all`: the four runs of the notebook in its order (S, C, CSS stage 2, stage 3).
+* :func:`train_all`: the five runs of the notebook in its order (S, C, CSS stage 2, stage 3,
+  PWCNet).
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import torch
@@ -23,16 +27,20 @@ from torch.utils.data import DataLoader
 
 from course_lib import config
 from course_lib.datasets.flying_shapes import FlyingShapes
-from course_lib.losses.flow import multiscale_epe
+from course_lib.losses.flow import MULTISCALE_WEIGHTS, multiscale_epe
 from course_lib.metrics.flow import epe
-from course_lib.models.flownet import FlowNet2CSS, FlowNetC, FlowNetS, upsample_prediction
+from course_lib.models.flownet import FlowNet2CSS, FlowNetC, FlowNetS
+from course_lib.models.pwcnet import PWCNet
 from course_lib.train import History, fit, per_process_batch
 
-__all__ = ["FlowData", "FlowSettings", "RUNS", "build_flownet", "flow_data", "flow_loss",
+__all__ = ["FlowData", "FlowSettings", "HARD_FLOW", "RUNS", "build_flownet", "flow_data", "flow_loss",
            "flow_settings", "linear_warmup", "stacked_on", "train_all", "train_flownet"]
 
-RUNS = ("flownets", "flownetc", "flownet2css_stage2", "flownet2css_stage3")
+RUNS = ("flownets", "flownetc", "flownet2css_stage2", "flownet2css_stage3", "pwcnet")
 """Checkpoint names of the notebook's runs, in training order."""
+# Real-camera nuisances of the hard pairs (FlyingShapes options, pixels only): frame 2 20 %
+# brighter (the exposure changed) and sensor noise of 3 % of the range on both frames.
+HARD_FLOW = {"brightness_change": 0.2, "noise_std": 0.03}
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,8 @@ class FlowSettings:
     lr: float = 1e-3
     clip_grad_norm: float = 10.0
     seeds: tuple[int, int, int] = (1, 2, 3)  # training, validation, test
+    hard_fraction: float = 0.5     # share of training and validation pairs seen with HARD_FLOW
+    seed: int = 0                  # initial weights and batch order of train_all's runs
 
 
 def flow_settings() -> FlowSettings:
@@ -70,32 +80,41 @@ def flow_settings() -> FlowSettings:
 
 @dataclass
 class FlowData:
-    """The three sets as lists of sample dicts, and the loaders that :func:`fit` iterates."""
+    """The sets as lists of sample dicts (``test_hard_set``: the test scenes seen with
+    :data:`HARD_FLOW`), and the loaders that :func:`fit` iterates."""
 
     train_set: list
     val_set: list
     test_set: list
+    test_hard_set: list
     train_loader: DataLoader
     val_loader: DataLoader
 
 
-def _render(count: int, seed: int, size) -> list[dict]:
-    dataset = FlyingShapes(count, size=size, seed=seed)
-    return [dataset[i] for i in range(count)]
+def _render(count: int, seed: int, size, hard_fraction: float = 0.0) -> list[dict]:
+    """Scenes ``0 ... count - 1`` of ``seed``; scene ``i`` is seen with :data:`HARD_FLOW` when
+    ``floor((i + 1) h) > floor(i h)`` (every second one for ``h = 1/2``). The nuisances change
+    the pixels only, so a hard scene has the same flow as its clean version."""
+    clean = FlyingShapes(count, size=size, seed=seed)
+    hard = FlyingShapes(count, size=size, seed=seed, **HARD_FLOW) if hard_fraction else None
+    return [hard[i] if hard_fraction and math.floor((i + 1) * hard_fraction) > math.floor(i * hard_fraction)
+            else clean[i] for i in range(count)]
 
 
 def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:
-    """Render the sets once (seeds 1, 2, 3) and build the loaders.
+    """Render the sets once (seeds 1, 2, 3; ``settings.hard_fraction`` of the training and
+    validation pairs hard, the test set clean and hard) and build the loaders.
 
     ``processes``: under torchrun the per-process batch is the global batch / ``processes``
     (the cache key records the global batch, so the run is the notebook's).
     """
     batch = per_process_batch(settings.batch_size, processes)  # checked before rendering
     train_seed, val_seed, test_seed = settings.seeds
-    train_set = _render(settings.n_train, train_seed, settings.size)
-    val_set = _render(settings.n_val, val_seed, settings.size)
+    train_set = _render(settings.n_train, train_seed, settings.size, settings.hard_fraction)
+    val_set = _render(settings.n_val, val_seed, settings.size, settings.hard_fraction)
     test_set = _render(settings.n_test, test_seed, settings.size)
-    return FlowData(train_set, val_set, test_set,
+    test_hard_set = _render(settings.n_test, test_seed, settings.size, hard_fraction=1.0)
+    return FlowData(train_set, val_set, test_set, test_hard_set,
                     DataLoader(train_set, batch_size=batch, shuffle=True),
                     DataLoader(val_set, batch_size=settings.val_batch_size))
 
@@ -103,15 +122,17 @@ def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:
 def flow_loss(model, batch) -> dict[str, torch.Tensor]:
     """Multi-scale EPE (the training objective) and the EPE in pixels, from one forward pass.
 
-    In training mode FlowNet returns its five predictions (px / 20, finest first); in eval
-    mode (validation) we ask for the same list with ``model.multiscale``. ``flow2`` upsampled
-    x4 and times 20 is the full-resolution flow in pixels, whose EPE over the valid pixels is
-    the metric ``epe`` (recorded as ``val_epe``).
+    In training mode a FlowNet returns its five predictions (px / 20, finest first), PWCNet its
+    three (1/4, 1/8, 1/16); in eval mode (validation) we ask for the same list with
+    ``model.multiscale``. Each level gets FlowNet's weight for its scale (PWC-Net uses the same
+    ones). The finest prediction upsampled x4 and times 20 is the full-resolution flow in
+    pixels, whose EPE over the valid pixels is the metric ``epe`` (recorded as ``val_epe``).
     """
     image1, image2 = batch["image1"], batch["image2"]
     scales = model(image1, image2) if model.training else model.multiscale(image1, image2)
-    flow = upsample_prediction(scales[0])
-    return {"loss": multiscale_epe(scales, batch["flow"], batch["valid"]),
+    flow = model.upsample(scales[0])
+    return {"loss": multiscale_epe(scales, batch["flow"], batch["valid"],
+                                   MULTISCALE_WEIGHTS[:len(scales)]),
             "epe": epe(flow, batch["flow"], batch["valid"])}
 
 
@@ -121,7 +142,8 @@ def linear_warmup(step: int, steps: int) -> float:
 
 
 def build_flownet(name: str, settings: FlowSettings) -> torch.nn.Module:
-    """``"FlowNetS"``, ``"FlowNetC"`` or ``"FlowNet2-CSS"`` at the settings' width (stride 1)."""
+    """``"FlowNetS"``, ``"FlowNetC"`` or ``"FlowNet2-CSS"`` at the settings' width (stride 1), or
+    ``"PWCNet"`` (its own small sizes: 4 levels, cost volumes of radius 4)."""
     if name == "FlowNetS":
         return FlowNetS(width=settings.width)
     if name == "FlowNetC":
@@ -129,17 +151,19 @@ def build_flownet(name: str, settings: FlowSettings) -> torch.nn.Module:
     if name == "FlowNet2-CSS":
         return FlowNet2CSS(width=settings.width, max_displacement=settings.displacement,
                            stride=1)
-    raise ValueError(f"unknown FlowNet {name!r}; expected FlowNetS, FlowNetC or FlowNet2-CSS")
+    if name == "PWCNet":
+        return PWCNet()
+    raise ValueError(f"unknown flow net {name!r}; expected FlowNetS, FlowNetC, FlowNet2-CSS or PWCNet")
 
 
 def stacked_on(flownetc: FlowNetC, settings: FlowSettings) -> FlowNet2CSS:
     """A FlowNet2-CSS whose first network is a copy of the trained ``flownetc``.
 
-    The two S networks are initialised right after ``config.seed_everything(0)``: their initial
-    weights are part of the cache key, so they must not depend on whether FlowNetC was just
-    trained (which draws random numbers) or reloaded.
+    The two S networks are initialised right after ``config.seed_everything(settings.seed)``:
+    their initial weights are part of the cache key, so they must not depend on whether FlowNetC
+    was just trained (which draws random numbers) or reloaded.
     """
-    config.seed_everything(0)
+    config.seed_everything(settings.seed)
     css = build_flownet("FlowNet2-CSS", settings)
     css.flownetc.load_state_dict(flownetc.state_dict())
     return css
@@ -162,22 +186,26 @@ def train_flownet(model: torch.nn.Module, name: str, epochs: int, data: FlowData
 
 def train_all(settings: FlowSettings | None = None, data: FlowData | None = None,
               processes: int = 1, **fit_options) -> dict[str, torch.nn.Module]:
-    """Train (or reload) the notebook's four runs in its order; the trained models by name.
+    """Train (or reload) the notebook's five runs in its order; the trained models by name.
 
-    Each model starts from ``config.seed_everything(0)``, as in the notebook; FlowNet2-CSS
-    starts from the trained FlowNetC and trains its two S networks one after the other.
+    Each model starts from ``config.seed_everything(settings.seed)`` (0, as in the notebook); FlowNet2-CSS
+    starts from the trained FlowNetC and trains its two S networks one after the other; PWCNet
+    trains with FlowNetS's recipe and number of steps.
     """
     settings = settings or flow_settings()
     data = data or flow_data(settings, processes)
     models = {}
     for name, checkpoint in (("FlowNetS", "flownets"), ("FlowNetC", "flownetc")):
-        config.seed_everything(0)
+        config.seed_everything(settings.seed)
         models[name] = build_flownet(name, settings)
         train_flownet(models[name], checkpoint, settings.epochs, data, settings, **fit_options)
     css = stacked_on(models["FlowNetC"], settings)
     for stage in (2, 3):
-        config.seed_everything(0)
+        config.seed_everything(settings.seed)
         train_flownet(css, f"flownet2css_stage{stage}", settings.stage_epochs, data, settings,
                       parameters=css.train_stage(stage), **fit_options)
     models["FlowNet2-CSS"] = css
+    config.seed_everything(settings.seed)
+    models["PWCNet"] = build_flownet("PWCNet", settings)
+    train_flownet(models["PWCNet"], "pwcnet", settings.epochs, data, settings, **fit_options)
     return models

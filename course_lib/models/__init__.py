@@ -18,6 +18,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "detection": ["RCNN", "FastRCNN", "FasterRCNN"],
     "dispnet": ["DispNetC", "DispNetS"],
     "costvolume": ["CostVolumeStereo"],
+    "pwcnet": ["PWCNet"],
     "sceneflow": ["SceneFlowNet", "SceneFlowRefinement"],
     "speed": ["FlowSpeedNet", "NvidiaSpeedNet"],
 })
