@@ -32,7 +32,8 @@ def main() -> None:
           f"{time.perf_counter() - started:.0f} s")
     train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
                                      gap=settings.gap, seed=0)
-    depth_net, flow_net, _, _ = experiment.train_helpers(data, train_idx, val_idx, settings)
+    depth_net, flow_nets, _, _ = experiment.train_helpers(data, train_idx, val_idx, settings)
+    flow_net = flow_nets["FlowNetC"]
 
     flows = {"true flow": data.flow, "DIS": data.dis, "FlowNetC": data.extra["flownet"]}
     depths = {"constant": None, "predicted": data.extra["predicted_depth"], "true": data.depth}

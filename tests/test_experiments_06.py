@@ -71,13 +71,15 @@ def test_the_notebooks_own_calls_load_the_same_runs(cached, monkeypatch):
     train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
                                      gap=settings.gap, seed=0)
     options = {"use_cache": True, "progress": False}
-    depth_net, flow_net, depth_history, flow_history = speed.train_helpers(
+    depth_net, flow_nets, depth_history, flow_histories = speed.train_helpers(
         data, train_idx, val_idx, settings, **options)
-    assert depth_history.from_cache and flow_history.from_cache
-    regressors = speed.train_regressors(data, train_idx, val_idx, settings, flow_net, **options)
+    assert depth_history.from_cache and all(h.from_cache for h in flow_histories.values())
+    regressors = speed.train_regressors(data, train_idx, val_idx, settings, flow_nets["FlowNetC"],
+                                        **options)
     leaky, (random_train, random_val) = speed.train_leak_run(data, settings, **options)
     assert len(random_train) + len(random_val) == len(data)
-    loaded = {"speed_depth_unet": depth_net, "speed_flownetc": flow_net,
+    loaded = {"speed_depth_unet": depth_net, "speed_flownetc": flow_nets["FlowNetC"],
+              "speed_pwcnet": flow_nets["PWCNet"],
               speed.RUNS[-1]: leaky}
     loaded.update({speed.regressor_run_name(name, speed.DEPTH_INPUTS[depth]): model
                    for (name, depth), model in regressors.items()})

@@ -36,9 +36,10 @@ from torch.utils.data import DataLoader, Dataset
 from course_lib import config
 from course_lib.classical import dis, farneback
 from course_lib.datasets.scenes3d import DrivingSequence
-from course_lib.losses.flow import multiscale_epe
+from course_lib.losses.flow import MULTISCALE_WEIGHTS, multiscale_epe
 from course_lib.models.depth import UNetDepth
 from course_lib.models.flownet import FlowNetC
+from course_lib.models.pwcnet import PWCNet
 from course_lib.models.resnet import resnet18
 from course_lib.models.speed import INVERSE_DEPTH_UNIT, FlowSpeedNet, NvidiaSpeedNet
 from course_lib.speed import (block_split, fit_scale, geometric_speed, hsv_flow_picture,
@@ -50,7 +51,7 @@ from course_lib.transforms import NVIDIA_INPUT_SIZE, hflip
 __all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "FLOW_QUANTILE", "KNOTS",
            "DriveData", "prepare_drive", "inverse_depth", "nvidia_input", "SpeedItems",
            "build_regressor", "regressor_output", "SpeedSettings", "speed_settings", "drive_data",
-           "depth_loss", "log_depth_to_depth", "train_depth_net", "flow_loss", "train_flow_net",
+           "depth_loss", "log_depth_to_depth", "train_depth_net", "flow_loss", "FLOW_NETS", "train_flow_net",
            "predict_batches", "regressor_run_name", "train_regressor", "predict_speeds",
            "geometric_rows", "results_table", "DEPTH_INPUTS", "REGRESSOR_VARIANTS", "LEAK_MODEL",
            "RUNS", "train_helpers", "train_regressors", "learned_rows", "train_leak_run",
@@ -326,24 +327,32 @@ def train_depth_net(data: DriveData, train_idx, val_idx, settings: SpeedSettings
 
 
 def flow_loss(model, batch) -> torch.Tensor:
-    return multiscale_epe(model.multiscale(batch["image1"], batch["image2"]), batch["flow"],
-                          batch["valid"])
+    """Notebook 03's multi-scale EPE over the levels the net predicts (FlowNet's weights)."""
+    scales = model.multiscale(batch["image1"], batch["image2"])
+    return multiscale_epe(scales, batch["flow"], batch["valid"], MULTISCALE_WEIGHTS[:len(scales)])
+
+
+FLOW_NETS = ("FlowNetC", "PWCNet")  # the flow nets of the geometric estimator
 
 
 def train_flow_net(data: DriveData, train_idx, val_idx, settings: SpeedSettings,
-                   epochs: int | None = None, **fit_options):
-    """A ``FlowNetC`` (``settings.width``, correlation ``D = max_displacement``, stride 1)
-    trained on the drive's true flow with the multi-scale EPE of notebook 03 (``epochs``
-    default ``settings.flow_epochs``).
+                   epochs: int | None = None, architecture: str = "FlowNetC", **fit_options):
+    """A ``FlowNetC`` (``settings.width``, correlation ``D = max_displacement``, stride 1) or
+    notebook 03's ``PWCNet`` (``architecture``) trained on the drive's true flow with the
+    multi-scale EPE of notebook 03 (``epochs`` default ``settings.flow_epochs``), as the run
+    ``speed_flownetc`` or ``speed_pwcnet``.
 
     The training pairs are mirrored at random: a mirrored drive is as physical as the drive
     (flow ``(-u, v)``), and it keeps the net from memorising which side of the road holds
     which scenery; without it the net's validation EPE is nearly twice its training EPE.
     """
+    if architecture not in FLOW_NETS:
+        raise ValueError(f"architecture must be one of {FLOW_NETS}, got {architecture!r}")
     torch.manual_seed(settings.seed)
-    model = FlowNetC(settings.width, settings.max_displacement, stride=1)
+    model = (FlowNetC(settings.width, settings.max_displacement, stride=1)
+             if architecture == "FlowNetC" else PWCNet())
     keys = ("image1", "image2", "flow", "valid")
-    history = _train(model, "speed_flownetc", _Pairs(data, train_idx, keys, mirror=True),
+    history = _train(model, f"speed_{architecture.lower()}", _Pairs(data, train_idx, keys, mirror=True),
                      _Pairs(data, val_idx, keys), flow_loss, settings,
                      epochs or settings.flow_epochs, run_config={"augment": "hflip"},
                      **fit_options)
@@ -453,26 +462,32 @@ REGRESSOR_VARIANTS = tuple((name, depth) for name in REGRESSORS for depth in DEP
 LEAK_MODEL = "NVIDIA (raw flow)"
 """The model trained again on the paper's random split to measure the leak."""
 
-RUNS = ("speed_depth_unet", "speed_flownetc",
+RUNS = ("speed_depth_unet", "speed_flownetc", "speed_pwcnet",
         *(regressor_run_name(name, DEPTH_INPUTS[depth]) for name, depth in REGRESSOR_VARIANTS),
         regressor_run_name(LEAK_MODEL, tag="random"))
 """Checkpoint names of the notebook's runs, in training order."""
 
 
 def train_helpers(data: DriveData, train_idx, val_idx, settings: SpeedSettings, **fit_options):
-    """Train (or reload) the depth net and the flow net, and store their predictions for every
-    item in ``data.extra`` (``"predicted_depth"`` (N, H, W) m, ``"flownet"`` (N, 2, H, W) px).
+    """Train (or reload) the depth net and the two flow nets (:data:`FLOW_NETS`), and store
+    their predictions for every item in ``data.extra`` (``"predicted_depth"`` (N, H, W) m,
+    ``"flownet"`` and ``"pwcnet"`` (N, 2, H, W) px).
 
-    Returns ``(depth_net, flow_net, depth_history, flow_history)``, both nets in eval mode.
+    Returns ``(depth_net, flow_nets, depth_history, flow_histories)``, the flow nets and their
+    histories by architecture name, every net in eval mode.
     """
     depth_net, depth_history = train_depth_net(data, train_idx, val_idx, settings, **fit_options)
-    flow_net, flow_history = train_flow_net(data, train_idx, val_idx, settings, **fit_options)
+    flow_nets, flow_histories = {}, {}
+    for name in FLOW_NETS:
+        flow_nets[name], flow_histories[name] = train_flow_net(
+            data, train_idx, val_idx, settings, architecture=name, **fit_options)
+        flow_nets[name].eval()
     depth_net.eval()
-    flow_net.eval()
     data.extra["predicted_depth"] = predict_batches(
         lambda image: log_depth_to_depth(depth_net, image), data, ["image1"])
-    data.extra["flownet"] = predict_batches(flow_net, data, ["image1", "image2"])
-    return depth_net, flow_net, depth_history, flow_history
+    data.extra["flownet"] = predict_batches(flow_nets["FlowNetC"], data, ["image1", "image2"])
+    data.extra["pwcnet"] = predict_batches(flow_nets["PWCNet"], data, ["image1", "image2"])
+    return depth_net, flow_nets, depth_history, flow_histories
 
 
 def train_regressors(data: DriveData, train_idx, val_idx, settings: SpeedSettings, flow_net,
@@ -520,10 +535,11 @@ def train_all(settings: SpeedSettings | None = None, data: DriveData | None = No
     train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
                                      gap=settings.gap, seed=0)
     options = {"processes": processes, **fit_options}
-    depth_net, flow_net, _, _ = train_helpers(data, train_idx, val_idx, settings, **options)
-    regressors = train_regressors(data, train_idx, val_idx, settings, flow_net, **options)
+    depth_net, flow_nets, _, _ = train_helpers(data, train_idx, val_idx, settings, **options)
+    regressors = train_regressors(data, train_idx, val_idx, settings, flow_nets["FlowNetC"], **options)
     leaky, _ = train_leak_run(data, settings, **options)
-    models = {"speed_depth_unet": depth_net, "speed_flownetc": flow_net}
+    models = {"speed_depth_unet": depth_net, "speed_flownetc": flow_nets["FlowNetC"],
+              "speed_pwcnet": flow_nets["PWCNet"]}
     models.update({regressor_run_name(name, DEPTH_INPUTS[depth]): model
                    for (name, depth), model in regressors.items()})
     models[regressor_run_name(LEAK_MODEL, tag="random")] = leaky
