@@ -124,3 +124,11 @@ def test_mixed_training_split_interleaves_clean_and_hard_versions_of_its_scenes(
         assert torch.equal(got["right"], want["right"])
     test_hard = stereo.stereo_split(training, "test_hard")[1]
     assert torch.equal(test_hard["disparity"], stereo.stereo_split(training, "test")[1]["disparity"])
+
+
+def test_spread_share_picks_an_evenly_spread_share_of_the_indices():
+    from course_lib.datasets.procedural import spread_share
+    assert spread_share(4, 0.5) == [1, 3] and spread_share(10, 0.3) == [3, 6, 9]
+    assert spread_share(5, 1.0) == list(range(5)) and spread_share(5, 0.0) == []
+    with pytest.raises(ValueError, match="share"):
+        spread_share(3, 1.5)

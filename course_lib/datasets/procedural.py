@@ -22,6 +22,7 @@ It is built from the constructor's own signature (recorded when the object is cr
 from __future__ import annotations
 
 import inspect
+import math
 import numbers
 import operator
 from typing import Callable
@@ -31,7 +32,7 @@ from torch.utils.data import Dataset
 
 from course_lib.datasets.base import sample_index
 
-__all__ = ["ProceduralDataset", "check_count", "check_size", "check_real"]
+__all__ = ["ProceduralDataset", "check_count", "check_size", "check_real", "spread_share"]
 
 
 def check_count(name: str, argument: str, value, minimum: int = 0) -> int:
@@ -69,6 +70,15 @@ def check_real(name: str, argument: str, value) -> float:
         raise TypeError(f"{name} expects {argument} to be a real number, got {value!r} "
                         f"({type(value).__name__})")
     return float(value)
+
+
+def spread_share(count: int, share: float) -> list[int]:
+    """The indices ``i`` of ``0 ... count - 1`` with ``floor((i + 1) s) > floor(i s)``: a share
+    ``s`` of them, spread evenly (every second one for ``s = 1/2``, all for ``s = 1``). The
+    splits of notebooks 03 and 05 render these samples with their hard cameras."""
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"share must be a fraction in [0, 1], got {share}")
+    return [i for i in range(count) if math.floor((i + 1) * share) > math.floor(i * share)]
 
 
 class ProceduralDataset(Dataset):

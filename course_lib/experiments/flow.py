@@ -19,7 +19,6 @@ command line trains are the very cache entries the notebook reloads:
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import torch
@@ -27,6 +26,7 @@ from torch.utils.data import DataLoader
 
 from course_lib import config
 from course_lib.datasets.flying_shapes import FlyingShapes
+from course_lib.datasets.procedural import spread_share
 from course_lib.losses.flow import MULTISCALE_WEIGHTS, multiscale_epe
 from course_lib.metrics.flow import epe
 from course_lib.models.flownet import FlowNet2CSS, FlowNetC, FlowNetS
@@ -92,13 +92,13 @@ class FlowData:
 
 
 def _render(count: int, seed: int, size, hard_fraction: float = 0.0) -> list[dict]:
-    """Scenes ``0 ... count - 1`` of ``seed``; scene ``i`` is seen with :data:`HARD_FLOW` when
-    ``floor((i + 1) h) > floor(i h)`` (every second one for ``h = 1/2``). The nuisances change
-    the pixels only, so a hard scene has the same flow as its clean version."""
+    """Scenes ``0 ... count - 1`` of ``seed``; the scenes of ``spread_share(count, hard_fraction)``
+    (every second one for a half) are seen with :data:`HARD_FLOW`. The nuisances change the
+    pixels only, so a hard scene has the same flow as its clean version."""
     clean = FlyingShapes(count, size=size, seed=seed)
-    hard = FlyingShapes(count, size=size, seed=seed, **HARD_FLOW) if hard_fraction else None
-    return [hard[i] if hard_fraction and math.floor((i + 1) * hard_fraction) > math.floor(i * hard_fraction)
-            else clean[i] for i in range(count)]
+    hard = FlyingShapes(count, size=size, seed=seed, **HARD_FLOW)
+    seen_hard = set(spread_share(count, hard_fraction))
+    return [hard[i] if i in seen_hard else clean[i] for i in range(count)]
 
 
 def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:

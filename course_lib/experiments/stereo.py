@@ -41,6 +41,7 @@ from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
 from course_lib import config
 from course_lib.classical import block_matching, sgbm
+from course_lib.datasets.procedural import spread_share
 from course_lib.datasets.scenes3d import StereoScenes
 from course_lib.losses.disparity import (CASCADE_WEIGHTS, FINAL_WEIGHTS, LOSS_WEIGHT_SCHEDULE,
                                          cascade_disparity_loss, multiscale_disparity_l1,
@@ -139,8 +140,8 @@ def stereo_split(training: StereoTraining, split: str) -> RenderedStereo:
     scenes (different seeds), except that ``"test_hard"`` is the test scenes seen with
     :data:`HARD_CAMERA`.
 
-    In ``"train"`` and ``"val"`` the pairs ``i`` with ``floor((i + 1) h) > floor(i h)``
-    (``h = training.hard_fraction``; every second pair for ``h = 1/2``) are hard. Kept in
+    In ``"train"`` and ``"val"`` the pairs of ``spread_share(count, training.hard_fraction)``
+    are hard (every second pair for a half). Kept in
     memory, so that all nets of a notebook train on one rendering of the same pairs."""
     splits = ("train", "val", "test", "test_hard")
     if split not in splits:
@@ -152,8 +153,7 @@ def stereo_split(training: StereoTraining, split: str) -> RenderedStereo:
         return RenderedStereo(scenes(**HARD_CAMERA))
     if split == "test" or training.hard_fraction == 0:
         return RenderedStereo(scenes())
-    fraction = training.hard_fraction
-    hard = [i for i in range(count) if math.floor((i + 1) * fraction) > math.floor(i * fraction)]
+    hard = spread_share(count, training.hard_fraction)
     clean = sorted(set(range(count)) - set(hard))
     return RenderedStereo(ConcatDataset([Subset(scenes(), clean), Subset(scenes(**HARD_CAMERA), hard)]))
 
