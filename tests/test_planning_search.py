@@ -11,8 +11,8 @@ from scipy.sparse.csgraph import dijkstra as scipy_dijkstra
 
 from course_lib.planning.problems import reachable, wall_grid
 from course_lib.planning.search import (astar, breadth_first, consistency_violations, dijkstra,
-                                        distance_map,
-                                        grid_search, octile, path_cost)
+                                        distance_map, euclidean, grid_search, manhattan, octile,
+                                        path_cost)
 
 
 def scipy_distances(grid, start, connectivity=8, unit_costs=False):
@@ -73,6 +73,80 @@ def test_astar_cost_equals_scipy_shortest_path_and_path_is_valid(problem):
     else:
         assert math.isclose(cost, truth, rel_tol=1e-9)
         assert_valid_path(grid, path, start, goal, cost)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("density", [0.2, 0.35])
+@pytest.mark.parametrize("connectivity, heuristic",
+                         [(8, "octile"), (4, "manhattan"), (4, "octile")])
+def test_astar_cost_equals_scipy_on_larger_random_grids_and_path_is_valid(seed, density,
+                                                                          connectivity, heuristic):
+    rng = np.random.default_rng(seed)
+    grid = rng.random((37, 53)) < density  # not square: rows and columns cannot be swapped
+    start, goal = (int(rng.integers(37)), 0), (int(rng.integers(37)), 52)  # edge to edge
+    grid[start] = grid[goal] = False
+    truth = scipy_distances(grid, start, connectivity)[goal]
+    result = grid_search(grid, start, goal, connectivity=connectivity, heuristic=heuristic)
+    assert result.expanded == result.expanded_mask.sum()
+    if math.isinf(truth):
+        assert result.path == [] and math.isinf(result.cost)
+    else:
+        assert math.isclose(result.cost, truth, rel_tol=1e-9)
+        assert_valid_path(grid, result.path, start, goal, result.cost, connectivity)
+        assert all(result.expanded_mask[cell] for cell in result.path)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("heuristic, weight",
+                         [("octile", 2.0), ("octile", 3.0), ("manhattan", 1.0)])
+def test_inadmissible_search_on_larger_grids_returns_a_valid_path_of_the_cost_it_reports(
+        seed, heuristic, weight):
+    # w * h or Manhattan is inconsistent here: an expanded node can be reached more cheaply
+    # later, and must not be re-parented then (its descendants' costs were computed from it).
+    rng = np.random.default_rng(seed)
+    grid = rng.random((60, 90)) < 0.3
+    start, goal = (int(rng.integers(60)), 0), (int(rng.integers(60)), 89)
+    grid[start] = grid[goal] = False
+    optimal = scipy_distances(grid, start)[goal]
+    result = grid_search(grid, start, goal, heuristic=heuristic, weight=weight)
+    if math.isinf(optimal):
+        assert result.path == [] and math.isinf(result.cost)
+    else:
+        assert optimal - 1e-9 <= result.cost
+        assert heuristic != "octile" or result.cost <= weight * optimal + 1e-9
+        assert_valid_path(grid, result.path, start, goal, result.cost)
+
+
+def test_moves_do_not_wrap_around_the_grid_edges():
+    # Cell (r, W - 1) and cell (r + 1, 0) are neighbours in r * W + c numbering, not on the grid.
+    grid = np.zeros((4, 5), dtype=bool)
+    grid[:, 2] = True
+    for start, goal in (((1, 4), (2, 0)), ((1, 4), (1, 0)), ((2, 0), (1, 4)), ((0, 4), (3, 0))):
+        for connectivity in (4, 8):
+            assert astar(grid, start, goal, connectivity=connectivity) == ([], math.inf)
+
+
+def test_named_heuristics_work_on_arrays_and_equal_their_definition():
+    d_rows, d_cols = np.meshgrid(np.arange(-4, 5), np.arange(-6, 3), indexing="ij")
+    for h, definition in ((octile, lambda r, c: max(r, c) + (math.sqrt(2) - 1) * min(r, c)),
+                          (euclidean, lambda r, c: math.sqrt(r * r + c * c)),
+                          (manhattan, lambda r, c: r + c)):
+        expected = np.vectorize(definition)(np.abs(d_rows), np.abs(d_cols))
+        np.testing.assert_allclose(h(d_rows, d_cols), expected, rtol=1e-15)
+        assert math.isclose(h(-3, 2), definition(3, 2))
+
+
+def test_a_heuristic_function_for_single_cells_gives_the_optimal_cost():
+    def chebyshev(d_rows, d_cols):  # admissible; max() takes single numbers, not arrays
+        return max(abs(d_rows), abs(d_cols))
+
+    rng = np.random.default_rng(5)
+    grid = rng.random((20, 30)) < 0.25
+    grid[0, 0] = grid[19, 29] = False
+    truth = scipy_distances(grid, (0, 0))[19, 29]
+    path, cost = astar(grid, (0, 0), (19, 29), heuristic=chebyshev)
+    assert math.isfinite(truth) and math.isclose(cost, truth, rel_tol=1e-9)
+    assert_valid_path(grid, path, (0, 0), (19, 29), cost)
 
 
 @settings(max_examples=30, deadline=None)
@@ -148,10 +222,17 @@ def test_diagonal_between_two_blocked_corners_is_not_allowed():
     assert astar(grid, (0, 0), (1, 1)) == ([(0, 0), (1, 1)], pytest.approx(math.sqrt(2)))
 
 
-def test_blocked_goal_is_unreachable():
+def test_blocked_start_or_goal_is_unreachable():
     grid = np.zeros((4, 4), dtype=bool)
     grid[3, 3] = True
     assert astar(grid, (0, 0), (3, 3)) == ([], math.inf)
+    assert astar(grid, (3, 3), (0, 0)) == ([], math.inf)
+    assert grid_search(grid, (3, 3), (0, 0)).expanded == 0
+
+
+def test_start_equal_to_goal_is_a_path_of_one_cell():
+    grid = np.zeros((3, 4), dtype=bool)
+    assert astar(grid, (1, 2), (1, 2)) == ([(1, 2)], 0.0)
 
 
 def test_astar_expands_fewer_nodes_than_dijkstra_on_open_ground():

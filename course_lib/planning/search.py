@@ -27,14 +27,20 @@ The open set is a binary heap (``heapq``): ``O(log n)`` per push and pop, where 
 for the smallest ``f`` would cost ``O(n)`` per expansion. Stale heap entries (a node pushed
 again with a smaller ``g``) are skipped when popped ("lazy deletion"). Among equal ``f`` the
 node with the larger ``g`` (nearer the goal) goes first, which saves expansions on open ground.
+
+In the code, cell ``(r, c)`` of an ``H x W`` grid is the number ``r * W + c``: the heap holds
+``(f, -g, number)``, and ``g``, the parents and the expanded set are flat lists. The moves
+allowed out of every cell (its edges) and the heuristic of every cell are computed once with
+numpy, so the search loop only looks them up (``benchmarks/planning.py`` times it against
+scipy's Dijkstra, which is written in C).
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 from collections import deque
 from dataclasses import dataclass
+from heapq import heappop, heappush
 from typing import Callable
 
 import numpy as np
@@ -48,19 +54,21 @@ Cell = tuple[int, int]
 
 
 def octile(delta_rows, delta_cols):
-    """Octile distance ``max + (sqrt 2 - 1) min`` of ``|dr|, |dc|``: exact without obstacles."""
-    dr, dc = abs(delta_rows), abs(delta_cols)
-    return max(dr, dc) + (SQRT2 - 1.0) * min(dr, dc)
+    """Octile distance ``max + (sqrt 2 - 1) min`` of ``|dr|, |dc|``: exact without obstacles.
+
+    Like the other heuristics it works elementwise on numpy arrays of offsets as well."""
+    dr, dc = np.abs(delta_rows), np.abs(delta_cols)
+    return np.maximum(dr, dc) + (SQRT2 - 1.0) * np.minimum(dr, dc)
 
 
 def euclidean(delta_rows, delta_cols):
     """Straight-line distance ``sqrt(dr^2 + dc^2)``: admissible, weaker than octile on grids."""
-    return math.hypot(delta_rows, delta_cols)
+    return np.hypot(delta_rows, delta_cols)
 
 
 def manhattan(delta_rows, delta_cols):
     """``|dr| + |dc|``: exact on 4-connected grids, inadmissible on 8-connected ones."""
-    return abs(delta_rows) + abs(delta_cols)
+    return np.abs(delta_rows) + np.abs(delta_cols)
 
 
 def zero(delta_rows, delta_cols):
@@ -97,6 +105,91 @@ def _moves(connectivity: int) -> list[tuple[int, int, float]]:
     return sides + (diagonals if connectivity == 8 else [])
 
 
+def _allowed_moves(grid: np.ndarray, delta_row: int, delta_col: int) -> np.ndarray:
+    """``(H, W)`` bool, True at the cells from which the move ``(dr, dc)`` is an edge: the cell
+    and the cell it moves to are free and inside the grid, and a diagonal move also needs both
+    cells it passes between free (no corner cutting)."""
+    height, width = grid.shape
+    free = np.pad(~grid, 1, constant_values=False)  # outside the grid counts as blocked
+
+    def free_at(row_step, col_step):  # at (r, c): is cell (r + row_step, c + col_step) free?
+        return free[1 + row_step:1 + row_step + height, 1 + col_step:1 + col_step + width]
+
+    allowed = free_at(0, 0) & free_at(delta_row, delta_col)
+    if delta_row and delta_col:
+        allowed &= free_at(delta_row, 0) & free_at(0, delta_col)
+    return allowed
+
+
+def _edges(grid: np.ndarray, connectivity: int) -> list[tuple[tuple[int, float], ...]]:
+    """The grid graph as adjacency lists on flat cell indices ``i = r * W + c``: ``edges[i]``
+    holds ``(j - i, cost)`` for every move ``i -> j`` allowed out of cell ``i``.
+
+    With 8 moves a cell has one of only ``2^8`` different lists, so numpy gives each cell a
+    code whose bit ``k`` says whether move ``k`` of :func:`_moves` is allowed, and the cells
+    of one code share one list.
+    """
+    width = grid.shape[1]
+    moves = _moves(connectivity)
+    codes = np.zeros(grid.size, dtype=np.intp)
+    for bit, (dr, dc, _) in enumerate(moves):
+        codes |= _allowed_moves(grid, dr, dc).ravel().astype(np.intp) << bit
+    lists = np.empty(2 ** len(moves), dtype=object)
+    for code in range(len(lists)):
+        lists[code] = tuple((dr * width + dc, cost) for bit, (dr, dc, cost) in enumerate(moves)
+                            if code >> bit & 1)
+    return lists[codes].tolist()
+
+
+def _heuristic_map(h: Callable, shape: tuple[int, int], goal: Cell) -> np.ndarray:
+    """``h(row - goal_row, col - goal_col)`` at every cell, ``(H, W)`` float64, in one call on
+    numpy arrays of offsets (``h = 0`` is broadcast)."""
+    delta_rows = np.arange(shape[0])[:, None] - goal[0]
+    delta_cols = np.arange(shape[1])[None, :] - goal[1]
+    return np.broadcast_to(np.asarray(h(delta_rows, delta_cols), dtype=np.float64), shape)
+
+
+def _best_first(edges, h_map: list[float], source: int, target: int):
+    """Best-first search on flat cell indices: expand the open node of smallest
+    ``f = g + h_map``, ties to the larger ``g``, until ``target`` is expanded (``target = -1``:
+    until the open set is empty). ``edges`` as :func:`_edges`.
+
+    Returns ``(g, parent, closed, expanded)``: lists over the cells of the cost from
+    ``source`` (``inf`` where not reached) and the previous cell on that path (``-1`` where
+    none), the expanded cells (a bytearray, 1 = expanded) and their number.
+    """
+    size = len(edges)
+    g_cost, parent, closed = [math.inf] * size, [-1] * size, bytearray(size)
+    g_cost[source] = 0.0
+    open_heap = [(h_map[source], -0.0, source)]  # (f, -g, cell): a tie in f goes to larger g
+    expanded = 0
+    while open_heap:
+        _, minus_g, node = heappop(open_heap)
+        if closed[node]:
+            continue  # a stale entry: the node was reached more cheaply and expanded already
+        closed[node] = 1
+        expanded += 1
+        if node == target:
+            break
+        for offset, cost in edges[node]:
+            neighbour = node + offset
+            if not closed[neighbour]:
+                g = cost - minus_g
+                if g < g_cost[neighbour]:
+                    g_cost[neighbour], parent[neighbour] = g, node
+                    heappush(open_heap, (g + h_map[neighbour], -g, neighbour))
+    return g_cost, parent, closed, expanded
+
+
+def _path_to(target: int, parent: list[int], width: int) -> list[Cell]:
+    """The cells ``(row, col)`` from the start to ``target``, following ``parent`` back."""
+    path, node = [], target
+    while node != -1:
+        path.append(divmod(node, width))
+        node = parent[node]
+    return path[::-1]
+
+
 def _check_query(grid, start, goal) -> np.ndarray:
     grid = np.asarray(grid)
     if grid.ndim != 2 or grid.dtype != bool:
@@ -113,12 +206,16 @@ def grid_search(grid, start: Cell, goal: Cell, *, connectivity: int = 8,
                 heuristic: str | Callable = "octile", weight: float = 1.0) -> SearchResult:
     """Best-first search with ``f = g + weight * h`` on the grid graph (module docstring).
 
+    Cell ``(r, c)`` is the node ``r * W + c``; the heuristic of every cell and the moves allowed
+    out of every cell are computed once, with numpy, so that the loop only looks them up.
+
     Args:
         grid: ``(H, W)`` bool, True = blocked.
         start, goal: cells ``(row, col)``; a blocked start or goal is unreachable.
         connectivity: 4 or 8 (8 moves without corner cutting).
-        heuristic: a name of :data:`HEURISTICS` or a function ``h(d_rows, d_cols)`` of the
-            offset from a cell to the goal, in cells.
+        heuristic: a name of :data:`HEURISTICS` (evaluated on the whole grid at once) or a
+            function ``h(d_rows, d_cols)`` of the offset from a cell to the goal, in cells
+            (called once per cell).
         weight: ``w`` in ``f = g + w h``; ``w > 1`` (weighted A*) expands fewer nodes and
             returns a path at most ``w`` times the optimum when ``h`` is admissible.
 
@@ -126,61 +223,30 @@ def grid_search(grid, start: Cell, goal: Cell, *, connectivity: int = 8,
         a :class:`SearchResult`.
     """
     grid = _check_query(grid, start, goal)
-    h = HEURISTICS[heuristic] if isinstance(heuristic, str) else heuristic
+    edges = _edges(grid, connectivity)
+    if isinstance(heuristic, str):
+        h = HEURISTICS[heuristic]  # numpy functions: the whole grid in one call
+    else:
+        h = np.vectorize(heuristic, otypes=[float])  # your function: one call per cell
+    h_map = (weight * _heuristic_map(h, grid.shape, goal)).ravel().tolist()
+    if grid[tuple(start)] or grid[tuple(goal)]:
+        return SearchResult([], math.inf, 0, np.zeros(grid.shape, dtype=bool))
     height, width = grid.shape
-    # A border of blocked cells spares every bounds check; cell (r, c) is index (r+1)*W2 + c+1.
-    stride = width + 2
-    blocked = np.pad(grid, 1, constant_values=True).ravel().tolist()
-    moves = [(dr * stride + dc, dr * stride, dc, cost) for dr, dc, cost in _moves(connectivity)]
-    source = (start[0] + 1) * stride + start[1] + 1
-    target = (goal[0] + 1) * stride + goal[1] + 1
-    goal_row, goal_col = goal
-    closed = bytearray(len(blocked))
-    best = [math.inf] * len(blocked)
-    parent = [-1] * len(blocked)
-    best[source] = 0.0
-    found, expanded = False, 0
-    heap = [(weight * h(start[0] - goal_row, start[1] - goal_col), -0.0, source)]
-    if blocked[source] or blocked[target]:
-        heap = []
-    push, pop = heapq.heappush, heapq.heappop
-    while heap:
-        _, minus_g, node = pop(heap)
-        if closed[node]:
-            continue  # a stale entry: the node was reached more cheaply and expanded already
-        closed[node] = 1
-        expanded += 1
-        if node == target:
-            found = True
-            break
-        for offset, row_offset, col_offset, cost in moves:
-            neighbour = node + offset
-            if blocked[neighbour] or closed[neighbour]:
-                continue
-            if row_offset and col_offset and (blocked[node + row_offset]
-                                              or blocked[node + col_offset]):
-                continue  # a diagonal move needs both side cells free
-            new_g = cost - minus_g
-            if new_g < best[neighbour]:
-                best[neighbour], parent[neighbour] = new_g, node
-                row, col = divmod(neighbour, stride)
-                push(heap, (new_g + weight * h(row - 1 - goal_row, col - 1 - goal_col), -new_g,
-                            neighbour))
-    mask = np.frombuffer(bytes(closed), dtype=np.uint8).reshape(height + 2, stride)[1:-1, 1:-1]
-    if not found:
-        return SearchResult([], math.inf, expanded, mask.astype(bool))
-    path, node = [], target
-    while node != -1:
-        row, col = divmod(node, stride)
-        path.append((row - 1, col - 1))
-        node = parent[node]
-    return SearchResult(path[::-1], best[target], expanded, mask.astype(bool))
+    source, target = start[0] * width + start[1], goal[0] * width + goal[1]
+    g_cost, parent, closed, expanded = _best_first(edges, h_map, source, target)
+    expanded_mask = np.frombuffer(closed, dtype=np.uint8).reshape(grid.shape).astype(bool)
+    if not closed[target]:
+        return SearchResult([], math.inf, expanded, expanded_mask)
+    return SearchResult(_path_to(target, parent, width), g_cost[target], expanded, expanded_mask)
 
 
 def astar(grid, start: Cell, goal: Cell, *, connectivity: int = 8,
           heuristic: str | Callable = "octile") -> tuple[list[Cell], float]:
     """A* shortest path: ``(path, cost)``, or ``([], inf)`` when the goal is unreachable.
 
+    It expands the open cell of smallest ``f = g + h``: ``g`` the cost from ``start``, ``h``
+    the heuristic's estimate of the cost to ``goal``, by default the octile distance
+    ``max(|dr|, |dc|) + (sqrt 2 - 1) min(|dr|, |dc|)`` (module docstring).
     ``grid (H, W)`` bool (True = blocked); ``start``, ``goal`` cells ``(row, col)``; moves cost 1
     (sides) and ``sqrt 2`` (diagonals, no corner cutting). The path is optimal when the
     heuristic is admissible (``"octile"``, ``"euclidean"``, ``"zero"``). :func:`grid_search`
@@ -250,27 +316,13 @@ def distance_map(grid, source: Cell, *, connectivity: int = 8) -> np.ndarray:
     admissible means ``h <= h*`` everywhere.
     """
     grid = _check_query(grid, source, source)
+    if grid[tuple(source)]:
+        return np.full(grid.shape, math.inf)
     height, width = grid.shape
-    distances = np.full(grid.shape, math.inf)
-    if grid[source]:
-        return distances
-    distances[source] = 0.0
-    heap = [(0.0, tuple(source))]
-    moves = _moves(connectivity)
-    while heap:
-        g, (row, col) = heapq.heappop(heap)
-        if g > distances[row, col]:
-            continue
-        for dr, dc, cost in moves:
-            r, c = row + dr, col + dc
-            if not (0 <= r < height and 0 <= c < width) or grid[r, c]:
-                continue
-            if dr and dc and (grid[row + dr, col] or grid[row, col + dc]):
-                continue
-            if g + cost < distances[r, c]:
-                distances[r, c] = g + cost
-                heapq.heappush(heap, (g + cost, (r, c)))
-    return distances
+    no_heuristic = [0.0] * (height * width)
+    g_cost, *_ = _best_first(_edges(grid, connectivity), no_heuristic,
+                             source[0] * width + source[1], -1)
+    return np.array(g_cost).reshape(grid.shape)
 
 
 def consistency_violations(h_map, grid, *, connectivity: int = 8, tol: float = 1e-9) -> int:
@@ -282,16 +334,8 @@ def consistency_violations(h_map, grid, *, connectivity: int = 8, tol: float = 1
     h_map, grid = np.asarray(h_map, dtype=np.float64), np.asarray(grid, dtype=bool)
     if h_map.shape != grid.shape:
         raise ValueError(f"h_map {h_map.shape} and grid {grid.shape} must have the same shape")
-    height, width = grid.shape
     count = 0
     for dr, dc, cost in _moves(connectivity):
-        # n ranges over the cells whose neighbour n + (dr, dc) lies inside the grid
-        rows = slice(max(-dr, 0), height - max(dr, 0))
-        cols = slice(max(-dc, 0), width - max(dc, 0))
-        to_rows = slice(max(dr, 0), height - max(-dr, 0))
-        to_cols = slice(max(dc, 0), width - max(-dc, 0))
-        allowed = ~grid[rows, cols] & ~grid[to_rows, to_cols]
-        if dr and dc:
-            allowed &= ~grid[to_rows, cols] & ~grid[rows, to_cols]
-        count += int(np.sum(allowed & (h_map[rows, cols] > cost + h_map[to_rows, to_cols] + tol)))
+        rows, cols = np.nonzero(_allowed_moves(grid, dr, dc))  # the moves n -> m of this step
+        count += int(np.sum(h_map[rows, cols] > cost + h_map[rows + dr, cols + dc] + tol))
     return count
