@@ -1,13 +1,14 @@
-"""The depth paper's comparison (models x losses) on held-out IndoorScenes, as printed tables.
+"""The depth report's Table 1 and its models x losses comparison on held-out rooms, printed.
 
 Run as ``python benchmarks/depth_table.py [--seed N]`` (sizes of the active preset,
 ``COURSE_PRESET``, default "class"). The configuration is notebook 04's own
 (``course_lib.experiments.depth``): with ``--seed 0`` (the default) and the notebook's
 ``COURSE_DATA`` it reloads the notebook's runs and only tests them; ``--seed 1`` trains the same
 comparison again from other initial weights, batch order and augmentation, to see which of the
-notebook's claims hold with margin. Prints the paper-format tables (test RMSE and abs rel,
-L1 / L2 / smooth-L1 columns), the standard metrics of every run with its training time, and
-the wall time of this session.
+notebook's claims hold with margin. Prints the report's Table 1 layout (the four models trained
+with smooth-L1, their test abs rel, sq rel and smooth-L1), the models x training losses tables of
+the report's first experiment (test RMSE and abs rel), the standard metrics of every run with its
+training time, and the wall time of this session.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ def main(argv=None) -> None:
                     n_train=sizes.n_train, n_test=sizes.n_test, width=settings.width,
                     epochs=settings.epochs, threads=torch.get_num_threads())
     comparison = compare_models(data, settings)
-    print("\n" + comparison.paper_table("rmse") + "\n")
-    print(comparison.paper_table("abs_rel") + "\n")
+    print("\n" + comparison.report_table() + "\n")
+    print(comparison.loss_table("rmse") + "\n")
+    print(comparison.loss_table("abs_rel") + "\n")
     print(comparison.metrics_table())
     print(f"\nwall time of this session (training or reloading, rendering, testing): "
           f"{comparison.wall_seconds:.0f} s")

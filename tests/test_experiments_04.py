@@ -5,7 +5,10 @@ one epoch per run) so that its sixteen runs train in seconds; everything else is
 """
 
 import dataclasses
+import re
+import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -13,6 +16,7 @@ from course_lib.experiments import depth
 from course_lib.train import planning
 
 from cache_helpers import cached_names, trap_training
+from test_real_datasets import write_nyu
 
 
 def small_sizes():
@@ -107,3 +111,90 @@ def test_a_restarted_set_repeats_its_first_augmentations():
     again = [rooms[i]["image"] for i in range(8)]
     assert all(torch.equal(a, b) for a, b in zip(first, again))
     assert not all(torch.equal(a, b) for a, b in zip(first, second))  # each epoch draws anew
+
+
+def test_a_real_split_smaller_than_the_preset_is_used_whole_disjoint_and_said(course_data,
+                                                                              monkeypatch):
+    """Issue 23: NYU Depth v2 under the data root holds fewer training images than the preset
+    asks for. The sets are the split's own images (none past its end), validation is disjoint
+    from training, every sample reads, and a warning names the dataset, the request and the
+    count used."""
+    rng = np.random.default_rng(23)
+    images = rng.integers(0, 256, (14, 12, 16, 3), dtype=np.uint8)
+    depths = rng.uniform(0.5, 10, (14, 12, 16)).astype(np.float32)
+    train_split, test_split = [1, 2, 3, 5, 6, 7, 9, 10, 12, 13], [4, 8, 11, 14]  # 1-based
+    write_nyu(course_data / "nyu_depth_v2", images, depths, train_split, test_split, monkeypatch)
+    sizes = depth.depth_sizes()  # tiny: 48 training, 8 validation and 16 test rooms
+    assert sizes.n_train + sizes.n_val > len(train_split) and sizes.n_test > len(test_split)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        data = depth.depth_data(sizes)
+        for dataset in (data.train_set, data.plain_train_set, data.val_set, data.test_set):
+            for index in range(len(dataset)):  # not `for sample in dataset`: it stops at IndexError
+                sample = dataset[index]
+                assert sample["image"].shape == (3, *sizes.size), index
+                assert sample["depth"].shape == sample["valid"].shape == sizes.size, index
+        small = dataclasses.replace(sizes, small_epochs=1)
+        settings = dataclasses.replace(depth.depth_settings(sizes, data.source), width=4,
+                                       epochs=1, batch_size=4)
+        depth.train_on_subset(data, settings, small)  # 16 small-subset rooms asked, 8 there
+    nyu = data.train_raw.dataset.dataset  # PreparedSet(Subset(NYUDepthV2))
+    train_rooms = {int(nyu.indices[i]) for i in data.train_raw.dataset.indices}
+    val_rooms = {int(nyu.indices[i]) for i in data.val_raw.indices}
+    assert data.source == "NYUDepthV2"
+    assert (len(data.train_set), len(data.val_set), len(data.test_set)) == (8, 2, 4)
+    assert not train_rooms & val_rooms
+    assert train_rooms | val_rooms == {index - 1 for index in train_split}  # 0-based in the file
+    messages = "\n".join(str(warning.message) for warning in caught)
+    for what, asked, used in (("training", 48, 8), ("validation", 8, 2), ("test", 16, 4),
+                              ("small subset", 16, 8)):
+        assert re.search(rf"NYU.*{what}.*\b{asked} requested.*\b{used} available", messages), what
+
+
+def independent_smooth_l1(model, dataset, beta):
+    """torch's own smooth-L1 over each test image's valid pixels, averaged over the images."""
+    samples = [dataset[index] for index in range(len(dataset))]
+    with torch.no_grad():  # one batch: GroupNorm at 1 x 1 pixels needs more than one image
+        pred = model.eval()(torch.stack([sample["image"] for sample in samples]))[:, 0]
+    per_image = [torch.nn.functional.smooth_l1_loss(p[s["valid"]].double(),
+                                                    s["depth"][s["valid"]].double(), beta=beta)
+                 for p, s in zip(pred, samples)]
+    return float(torch.stack(per_image).mean())
+
+
+def test_report_table_shows_the_smooth_l1_runs_with_their_test_smooth_l1():
+    """Issue 22, item 13: Table 1 of the report holds the models trained with smooth-L1, under
+    three test metrics. Its smooth-L1 column is torch's smooth-L1 with beta = 1 over the valid
+    pixels of each test image, averaged over the images, and not that of another run or beta."""
+    sizes = dataclasses.replace(small_sizes(), n_test=4)
+    data = depth.depth_data(sizes)
+    settings = dataclasses.replace(one_epoch_settings(sizes), epochs=3, batch_size=4, lr=3e-3)
+    runs = [("FPN", "smooth-L1"), ("UNet", "L1"), ("UNet", "smooth-L1"), ("UNet", "L2")]
+    comparison = depth.compare_models(data, settings, runs, use_cache=False)
+    title, header, *lines = comparison.report_table().splitlines()
+    assert header.split()[0] == "model" and "smooth-L1" in title
+    shown = {line.split()[0]: [float(cell) for cell in line.split()[1:]] for line in lines}
+    assert list(shown) == ["UNet", "FPN"]  # the smooth-L1 runs, in the paper's model order
+    for model in shown:
+        row, trained = comparison.get(model, "smooth-L1"), comparison.models[(model, "smooth-L1")]
+        assert shown[model][:2] == [round(row["abs_rel"], 4), round(row["sq_rel"], 4)]
+        expected = independent_smooth_l1(trained, data.test_set, beta=1.0)
+        assert shown[model][2] == pytest.approx(expected, abs=6e-5), model  # 4 decimals shown
+        wrong_beta = independent_smooth_l1(trained, data.test_set, beta=2.0)
+        assert abs(shown[model][2] - wrong_beta) > 1e-3, model
+    for loss in ("L1", "L2"):  # the UNets trained with the other losses are not the row shown
+        other = independent_smooth_l1(comparison.models[("UNet", loss)], data.test_set, beta=1.0)
+        assert abs(shown["UNet"][2] - other) > 3e-4, (loss, other, shown["UNet"])
+
+
+def test_smooth_l1_per_image_weighs_each_image_the_same_as_the_metrics_do():
+    """Two images, errors 0.5 m on one valid pixel and 3 m on three: per image 0.125 and
+    2.5 (beta = 1: e^2 / 2 below 1 m, |e| - 1/2 above), mean 1.3125; pooling the four pixels would
+    give 1.90625. An image without a valid pixel is skipped, as evaluate_depth skips it."""
+    depth_map = torch.full((3, 1, 4), 2.0)
+    pred = depth_map + torch.tensor([0.5, 3.0, 3.0, 3.0])
+    valid = torch.tensor([[[True, False, False, False]], [[False, True, True, True]],
+                          [[False, False, False, False]]])
+    assert depth.smooth_l1_per_image(pred, depth_map, valid) == pytest.approx((0.125 + 2.5) / 2)
+    assert depth.smooth_l1_per_image(pred, depth_map, valid, beta=2.0) == pytest.approx(
+        (0.0625 + 2.0) / 2)

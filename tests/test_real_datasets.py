@@ -202,18 +202,28 @@ def test_kitti_scene_flow_valid_is_the_intersection_of_all_three_masks(kitti):
 # ------------------------------------------------------------------ NYU Depth v2
 
 
+def write_nyu(folder, images, depths, train, test, monkeypatch):
+    """``nyu_depth_v2_labeled.mat`` (HDF5, MATLAB's column-major layout) and ``splits.mat``
+    (MATLAB v5, 1-based ``train`` and ``test`` indices) in ``folder``; ``images`` uint8
+    ``(N, H, W, 3)``, ``depths`` float32 ``(N, H, W)``. The splits' SHA-256 is patched in as the
+    official one. Returns the path of the ``.mat``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with h5py.File(folder / "nyu_depth_v2_labeled.mat", "w") as mat:
+        mat["images"] = images.transpose(0, 3, 2, 1)
+        mat["depths"] = depths.transpose(0, 2, 1)
+    scipy.io.savemat(folder / "splits.mat", {"trainNdxs": np.array(train).reshape(-1, 1),
+                                             "testNdxs": np.array(test).reshape(-1, 1)})
+    monkeypatch.setattr(io, "NYU_SPLITS_SHA256",
+                        hashlib.sha256((folder / "splits.mat").read_bytes()).hexdigest())
+    return folder / "nyu_depth_v2_labeled.mat"
+
+
 def test_nyu_split_indices_are_one_based_in_the_file_and_images_transposed(tmp_path, monkeypatch):
     rng = np.random.default_rng(6)
     images = rng.integers(0, 256, (4, H, W, 3), dtype=np.uint8)
     depths = rng.uniform(0.5, 10, (4, H, W)).astype(np.float32)
     depths[3, 0, 0] = 0.0  # a hole
-    with h5py.File(tmp_path / "nyu_depth_v2_labeled.mat", "w") as mat:  # MATLAB's column-major
-        mat["images"] = images.transpose(0, 3, 2, 1)
-        mat["depths"] = depths.transpose(0, 2, 1)
-    scipy.io.savemat(tmp_path / "splits.mat", {"trainNdxs": np.array([[1], [4]]),
-                                               "testNdxs": np.array([[2], [3]])})
-    monkeypatch.setattr(io, "NYU_SPLITS_SHA256",
-                        hashlib.sha256((tmp_path / "splits.mat").read_bytes()).hexdigest())
+    write_nyu(tmp_path, images, depths, train=[1, 4], test=[2, 3], monkeypatch=monkeypatch)
     train = real.NYUDepthV2(tmp_path / "nyu_depth_v2_labeled.mat", "train", tmp_path / "splits.mat")
     assert len(train) == 2
     sample = train[1]  # MATLAB index 4 = sample 3

@@ -15,6 +15,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "real": ["FlyingChairs", "Sintel", "KittiFlow2015", "KittiStereo2015", "KittiSceneFlow2015",
              "NYUDepthV2", "CommaSpeed", "MiddleburyMotorcycle", "DatasetNotFoundError"],
     "procedural": ["ProceduralDataset"],
-    "base": ["sample_index"],
+    "base": ["sample_index", "capped_count"],
     "detection_shapes": ["DetectionShapes", "detection_collate"],
 })

@@ -10,8 +10,9 @@ the command line trains are the very cache entries the notebook reloads:
   :func:`course_lib.train.fit` with a checkpoint name;
 * :func:`train_on_subset`: the same UNet on a small subset of the rooms (overfitting);
 * :func:`train_comparison` and :func:`compare_models`: every (model, loss) pair of the depth
-  paper's comparison, trained, then tested in a :class:`DepthComparison` (the paper's table,
-  models x L1 / L2 / smooth-L1, and the standard metrics of :mod:`course_lib.metrics.depth`);
+  paper's comparison, trained, then tested in a :class:`DepthComparison` (the report's Table 1,
+  the smooth-L1-trained models under three test metrics; the models x training losses of its
+  first experiment; and the standard metrics of :mod:`course_lib.metrics.depth`);
 * :func:`train_without_augmentation` and :func:`train_with_random_head`: the runs of the
   dataset-bias and frozen-head experiments;
 * :func:`train_all`: all of the notebook's runs (:data:`RUNS`) in its order;
@@ -29,6 +30,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -36,11 +38,11 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from course_lib import config, transforms
-from course_lib.datasets.base import sample_index
+from course_lib.datasets.base import capped_count, sample_index
 from course_lib.datasets.real import NYUDepthV2
 from course_lib.datasets.scenes3d import IndoorScenes
 from course_lib.losses.depth import (CODE_BETA, PIXEL_LOSSES, dense_depth_loss,
-                                     scale_invariant_log_loss)
+                                     masked_smooth_l1, scale_invariant_log_loss)
 from course_lib.metrics.depth import METRIC_NAMES, depth_metrics
 from course_lib.metrics.evaluation import evaluate_depth, predict_depth
 from course_lib.models.densenet import densenet121, densenet169
@@ -51,9 +53,10 @@ from course_lib.train import History, fit, per_process_batch, steps_per_epoch
 
 __all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "DEPTH_SAMPLE_KEYS", "RUNS",
            "PreparedSet", "vertically_flipped", "build_model", "predictions", "make_loss_fn",
-           "DepthSizes", "depth_sizes", "TrainSettings", "depth_settings", "DepthData",
-           "depth_data", "run_name", "train_depth_model", "train_on_subset", "DepthComparison",
-           "paper_runs", "train_comparison", "compare_models", "train_without_augmentation",
+           "DepthSizes", "depth_sizes", "TrainSettings", "depth_settings", "VAL_SHARE", "DepthData",
+           "depth_data", "run_name", "train_depth_model", "train_on_subset",
+           "smooth_l1_per_image", "REPORT_COLUMNS", "DepthComparison", "paper_runs",
+           "train_comparison", "compare_models", "train_without_augmentation",
            "train_with_random_head", "train_all", "flip_test", "integer_target_metrics",
            "epoch_loss", "frozen_parts", "evaluate_depth", "predict_depth"]
 
@@ -221,6 +224,11 @@ def depth_settings(sizes: DepthSizes, source: str = "IndoorScenes", seed: int = 
                                   f"{sizes.n_test}", seed=seed)
 
 
+VAL_SHARE = 0.2
+"""The largest share of a real training split that :func:`depth_data` holds out for validation
+when the split is smaller than the preset's training and validation rooms together."""
+
+
 @dataclass
 class DepthData:
     """The sets of notebook 04 as the models see them, and the raw test rooms for the figures.
@@ -248,8 +256,16 @@ def depth_data(sizes: DepthSizes, seed: int = 0, nyu_file=None,
     Training and validation rooms come from one source (seed 0), the test rooms from another
     (seed 1). Rooms are rendered on first use and then kept (:class:`PreparedSet`). ``seed``
     seeds the augmentation of the training set (one seed per comparison, as the settings').
+
+    The validation rooms are the last ``sizes.n_val`` of the training source and the training
+    rooms its first ``sizes.n_train``. A real split holds what it holds (NYU Depth v2's official
+    train split: 795 images, its test split 654): where it is smaller than the preset's
+    training and validation rooms together, at most :data:`VAL_SHARE` of it is held out for
+    validation and the training rooms are the rest, capped at the request, so the two never
+    overlap and no index passes the end. Each set that gets fewer rooms than the preset asks
+    for says so in one warning line (:func:`course_lib.datasets.base.capped_count`).
     """
-    nyu_file = nyu_file or config.data_root() / "nyu_depth_v2" / "nyu_depth_v2_labeled.mat"
+    nyu_file = Path(nyu_file or config.data_root() / "nyu_depth_v2" / "nyu_depth_v2_labeled.mat")
     if nyu_file.exists() and not synthetic:
         resize = transforms.Resize(sizes.size)
         train_source = NYUDepthV2(nyu_file, split="train", transform=resize)
@@ -257,10 +273,19 @@ def depth_data(sizes: DepthSizes, seed: int = 0, nyu_file=None,
     else:
         train_source = IndoorScenes(sizes.n_train + sizes.n_val, sizes.size, seed=0)
         test_source = IndoorScenes(sizes.n_test, sizes.size, seed=1)
-    n_train, n_val = sizes.n_train, sizes.n_val
+    title = getattr(train_source, "TITLE", type(train_source).__name__)
+    available, n_val = len(train_source), sizes.n_val
+    if sizes.n_train + sizes.n_val > available:  # a real split smaller than the preset
+        n_val = capped_count(n_val, max(1, int(available * VAL_SHARE)),
+                             f"{title} validation rooms (at most {VAL_SHARE:.0%} of the "
+                             f"{available} images of its train split)")
+    n_train = capped_count(sizes.n_train, available - n_val,
+                           f"{title} training rooms ({available} in its train split, {n_val} "
+                           f"held out for validation)")
+    n_test = capped_count(sizes.n_test, len(test_source), f"{title} test rooms (its test split)")
     train_raw = PreparedSet(Subset(train_source, range(n_train)))
-    val_raw = Subset(train_source, range(n_train, n_train + n_val))
-    test_raw = PreparedSet(Subset(test_source, range(min(sizes.n_test, len(test_source)))))
+    val_raw = Subset(train_source, range(available - n_val, available))
+    test_raw = PreparedSet(Subset(test_source, range(n_test)))
     normalize = transforms.Normalize()
     return DepthData(source=type(train_source).__name__, train_raw=train_raw, val_raw=val_raw,
                      test_raw=test_raw,
@@ -313,9 +338,12 @@ def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset
 
 def train_on_subset(data: DepthData, settings: TrainSettings, sizes: DepthSizes,
                     **fit_options):
-    """The UNet with L1 on the first ``sizes.n_small`` training rooms, ``sizes.small_epochs``
-    epochs (the overfitting experiment); validated on the same rooms as every run."""
-    small = PreparedSet(Subset(data.train_raw, range(sizes.n_small)),
+    """The UNet with L1 on the first ``sizes.n_small`` training rooms (all of them, with a
+    warning, where there are fewer), ``sizes.small_epochs`` epochs (the overfitting experiment);
+    validated on the same rooms as every run."""
+    n_small = capped_count(sizes.n_small, len(data.train_raw),
+                           f"{data.source} small subset of the training rooms")
+    small = PreparedSet(Subset(data.train_raw, range(n_small)),
                         transforms.depth_paper_recipe(), seed=settings.seed)
     small_settings = dataclasses.replace(settings, epochs=sizes.small_epochs,
                                          data_key=f"{settings.data_key}-first-{sizes.n_small}")
@@ -324,6 +352,33 @@ def train_on_subset(data: DepthData, settings: TrainSettings, sizes: DepthSizes,
 
 
 # ----------------------------------------------------------------------------- comparison
+
+
+def smooth_l1_per_image(pred: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor,
+                        beta: float = CODE_BETA) -> float:
+    """The test smooth-L1 loss, per image over its valid pixels, then averaged over the images:
+
+    .. math:: \\frac{1}{N}\\sum_{n=1}^{N} \\frac{1}{|V_n|}\\sum_{i \\in V_n}
+              \\rho_\\beta(\\hat d_i - d_i),
+
+    as :func:`course_lib.metrics.evaluation.evaluate_depth` averages its metrics (images without
+    a valid pixel are skipped). ``pred, depth``: ``(N, H, W)`` metres, ``valid``: bool
+    ``(N, H, W)``; ``beta`` in metres, default :data:`course_lib.losses.depth.CODE_BETA`.
+    """
+    losses = [masked_smooth_l1(p[None], d[None], v[None], beta=beta)
+              for p, d, v in zip(pred.double(), depth.double(), valid) if v.any()]
+    return float(torch.stack(losses).mean())
+
+
+REPORT_COLUMNS = {"L1 (abs rel)": "abs_rel", "L2 (sq rel)": "sq_rel", "smooth-L1": "smooth_l1"}
+"""The columns of the report's Table 1 and the row keys of :func:`compare_models` they show.
+
+The report's names mapped to the course's metrics: its "absolute relative difference" (L_1) and
+"mean squared relative difference" (L_2) are abs rel and sq rel, its smooth-L1 test loss is
+:func:`smooth_l1_per_image` with ``CODE_BETA`` = 1 (what ``part_A/train.py`` ran; its text states
+beta = 2, ``part_B/train.py`` ran 2). Its equations 1-2 write plain mean ``|e|`` and ``e^2``, but
+its numbers cannot be both of the same errors (mean ``e^2 >= (mean |e|)^2``, while the baseline's
+L_2, 6.42, is below ``3.76^2``), so its names decide."""
 
 
 @dataclass
@@ -347,8 +402,21 @@ class DepthComparison:
         runs = [row for row in self.rows if row["model"] == model]
         return min(runs, key=lambda row: row[metric])["loss"]
 
-    def paper_table(self, metric: str = "rmse") -> str:
-        """The paper's layout: one row per model, one column per loss, cells = ``metric``."""
+    def report_table(self) -> str:
+        """The layout of the report's Table 1 ("Results using various metrics"): one row per
+        model of :data:`PAPER_MODELS` trained with smooth-L1, its test metrics in the columns
+        of :data:`REPORT_COLUMNS`."""
+        smooth_runs = {row["model"]: row for row in self.rows if row["loss"] == "smooth-L1"}
+        lines = [f"trained with smooth-L1 (beta = {CODE_BETA:g}), tested on held-out rooms",
+                 f"{'model':<14}" + "".join(f"{column:>14}" for column in REPORT_COLUMNS)]
+        for model in (model for model in PAPER_MODELS if model in smooth_runs):
+            lines.append(f"{model:<14}" + "".join(f"{smooth_runs[model][key]:>14.4f}"
+                                                  for key in REPORT_COLUMNS.values()))
+        return "\n".join(lines)
+
+    def loss_table(self, metric: str = "rmse") -> str:
+        """Models x training losses, the report's first experiment (which it describes but does
+        not tabulate): one row per model, one column per training loss, cells = test ``metric``."""
         losses = list(dict.fromkeys(row["loss"] for row in self.rows))
         models = list(dict.fromkeys(row["model"] for row in self.rows))
         lines = [f"{'test ' + metric:<14}" + "".join(f"{loss:>12}" for loss in losses)]
@@ -393,15 +461,17 @@ def compare_models(data: DepthData, settings: TrainSettings, runs=None,
                    **fit_options) -> DepthComparison:
     """:func:`train_comparison`, then each run tested on ``data.test_set``.
 
-    Returns a :class:`DepthComparison` with the held-out metrics (per-image average) and each
-    run's training time in seconds (the time recorded when it was trained, also when reloaded).
+    Returns a :class:`DepthComparison` with the held-out metrics (per-image average), the test
+    smooth-L1 (``"smooth_l1"``, :func:`smooth_l1_per_image`) and each run's training time in
+    seconds (the time recorded when it was trained, also when reloaded).
     """
     comparison = DepthComparison()
     started = time.perf_counter()
     for (name, loss), (model, history) in train_comparison(data, settings, runs,
                                                            **fit_options).items():
-        metrics = evaluate_depth(model, data.test_set)
-        comparison.rows.append({"model": name, "loss": loss, **metrics,
+        pred, depth, valid = predict_depth(model, data.test_set)
+        comparison.rows.append({"model": name, "loss": loss, **depth_metrics(pred, depth, valid),
+                                "smooth_l1": smooth_l1_per_image(pred, depth, valid),
                                 "seconds": history.seconds})
         comparison.models[(name, loss)] = model.cpu()
         comparison.histories[(name, loss)] = history
