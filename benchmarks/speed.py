@@ -32,7 +32,7 @@ def main() -> None:
           f"{time.perf_counter() - started:.0f} s")
     train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
                                      gap=settings.gap, seed=0)
-    depth_net, flow_nets, _, _ = experiment.train_helpers(data, train_idx, val_idx, settings)
+    depth_net, flow_nets, _, _ = experiment.train_helpers(data, val_idx, settings)
     flow_net = flow_nets["FlowNetC"]
 
     flows = {"true flow": data.flow, "DIS": data.dis, "FlowNetC": data.extra["flownet"]}
@@ -69,15 +69,13 @@ def main() -> None:
             "depth (UNet)": lambda: depth_net(frame1),
             "median of T": lambda: geometric_speed(data.dis[i:i + 1],
                                                    data.extra["predicted_depth"][i:i + 1],
-                                                   data.camera, data.fps,
-                                                   flow_quantile=experiment.FLOW_QUANTILE)},
+                                                   data.camera, data.fps)},
         "geometric: FlowNetC + UNet depth": {
             "flow (FlowNetC)": lambda: flow_net(frame1, frame2),
             "depth (UNet)": lambda: depth_net(frame1),
             "median of T": lambda: geometric_speed(data.extra["flownet"][i:i + 1],
                                                    data.extra["predicted_depth"][i:i + 1],
-                                                   data.camera, data.fps,
-                                                   flow_quantile=experiment.FLOW_QUANTILE)},
+                                                   data.camera, data.fps)},
         f"learned: {name}": {
             "flow (Farneback)": lambda: farneback(frame1[0], frame2[0]),
             "regressor": lambda: experiment.regressor_output(nvidia, name, item)},

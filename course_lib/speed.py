@@ -30,12 +30,15 @@ import torch
 from course_lib.geometry import PinholeCamera
 from course_lib.io import MPH_IN_MS
 
-__all__ = ["MPH_PER_MS", "block_split", "contiguous_runs", "random_split", "nearest_distance",
+__all__ = ["MPH_PER_MS", "FLOW_QUANTILE", "block_split", "contiguous_runs", "random_split", "nearest_distance",
            "derotate", "focus_of_expansion", "estimate_foe", "estimate_yaw", "geometric_speed",
            "median_smooth", "fit_scale",
            "disparity_scaled_flow", "hsv_flow_picture", "speed_errors", "time_stages"]
 
 MPH_PER_MS = 1.0 / MPH_IN_MS  # 1 m/s = 2.23694 mph (io.MPH_IN_MS: one mph in m/s, exact)
+FLOW_QUANTILE = 0.25
+""":func:`geometric_speed`'s default: each item's quarter of pixels with the least radial flow
+does not vote (chosen among 0, 1/4, 1/2 and 3/4 on notebook 06's training block, FlowNetC flow)."""
 
 
 # ----------------------------------------------------------------------------- splits
@@ -247,9 +250,9 @@ def estimate_yaw(flow: torch.Tensor, camera, valid: torch.Tensor | None = None,
 
 
 def geometric_speed(flow: torch.Tensor, depth, camera, fps: float,
-                    valid: torch.Tensor | None = None, *, rotation: bool = False,
+                    valid: torch.Tensor | None = None, *, rotation: bool = True,
                     min_radius: float | None = None, max_depth: float = 60.0,
-                    flow_quantile: float = 0.0, foe=None) -> torch.Tensor:
+                    flow_quantile: float = FLOW_QUANTILE, foe=None) -> torch.Tensor:
     """Speed ``(B,)`` m/s from flow and depth by the physics of a forward-moving camera.
 
     Per pixel ``T = Z |w_r| / (r + |w_r|)`` (module docstring), with ``r`` and ``w_r`` measured
@@ -273,13 +276,24 @@ def geometric_speed(flow: torch.Tensor, depth, camera, fps: float,
             pixels (the "flow without depth" baseline: ``depth=1`` gives speed per metre).
         camera: a ``PinholeCamera`` or a dict of ``fx, fy, cx, cy`` (pixels).
         fps: frames per second.
-        rotation: estimate the turn first (:func:`estimate_yaw`) and remove it (:func:`derotate`).
+        rotation: estimate the turn first (:func:`estimate_yaw`) and remove it (:func:`derotate`);
+            ``False`` assumes a straight drive.
         flow_quantile: in ``[0, 1)``; ``0`` keeps every well-conditioned pixel.
+
+    The defaults are for real video, whose flow is estimated and whose car turns. Measured on a
+    weaving ``DrivingSequence(curves=True)`` at 12 m/s with Farneback flow and the true depth
+    (16 items, seed 1): median relative error 5.1 % with both defaults, 12.1 % with
+    ``flow_quantile=0``, 10.0 % with ``rotation=False`` and 19.9 % with neither.
         foe: ``(B, 2)`` pixels, e.g. :func:`estimate_foe`'s, for a camera that does not look
-            along its motion (pitched or yawed on its mount); default: the principal point,
-            moved by half the yaw.
+            along its motion (pitched or yawed on its mount) on a straight drive, so only with
+            ``rotation=False`` (the yaw estimate assumes the FOE at the principal point);
+            default: the principal point, moved by half the yaw.
     """
     flow = _check_flow(flow, "geometric_speed")
+    if foe is not None and rotation:
+        raise ValueError("geometric_speed takes a foe for a straight drive only: pass "
+                         "rotation=False with it (the yaw estimate assumes the FOE at the "
+                         "principal point)")
     batch, _, height, width = flow.shape
     depth = torch.as_tensor(depth, dtype=torch.float64)
     depth = depth.expand(batch, height, width) if depth.dim() == 0 else depth.reshape(

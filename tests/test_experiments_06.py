@@ -19,7 +19,8 @@ from cache_helpers import same_weights, trap_training
 
 def small_settings():
     return dataclasses.replace(speed.SpeedSettings(), num_frames=17,
-                               knots=((0, 8), (0.5, 16), (1, 10)), num_blocks=2, gap=2,
+                               knots=((0, 8), (0.5, 16), (1, 10)),
+                               helper_knots=((0, 14), (0.5, 6), (1, 18)), num_blocks=2, gap=2,
                                epochs=1, depth_epochs=1, flow_epochs=1, nvidia_epochs=1,
                                css_epochs=1, width=0.0625)
 
@@ -72,15 +73,19 @@ def test_the_notebooks_own_calls_load_the_same_runs(cached, monkeypatch):
                                      gap=settings.gap, seed=0)
     options = {"use_cache": True, "progress": False}
     depth_net, flow_nets, depth_history, flow_histories = speed.train_helpers(
-        data, train_idx, val_idx, settings, **options)
+        data, val_idx, settings, **options)
     assert depth_history.from_cache and all(h.from_cache for h in flow_histories.values())
     regressors = speed.train_regressors(data, train_idx, val_idx, settings, flow_nets["FlowNetC"],
                                         **options)
     leaky, (random_train, random_val) = speed.train_leak_run(data, settings, **options)
     assert len(random_train) + len(random_val) == len(data)
+    shortcut = speed.train_shortcut_runs(data, settings, **options)
+    assert set(shortcut) == set(speed.shortcut_variants())
     loaded = {"speed_depth_unet": depth_net, "speed_flownetc": flow_nets["FlowNetC"],
               "speed_pwcnet": flow_nets["PWCNet"],
-              speed.RUNS[-1]: leaky}
+              speed.regressor_run_name(speed.LEAK_MODEL, tag="random"): leaky}
+    loaded.update({speed.regressor_run_name(name, tag="" if scenery == "independent" else scenery):
+                   model for (name, scenery), (model, _) in shortcut.items()})
     loaded.update({speed.regressor_run_name(name, speed.DEPTH_INPUTS[depth]): model
                    for (name, depth), model in regressors.items()})
     assert set(loaded) == set(speed.RUNS)
@@ -123,3 +128,38 @@ def test_the_mirrored_flow_pairs_key_the_cache_without_drawing_a_mirror(cached):
     assert 0 < sum(flips) < 20  # both the pair and its mirror are drawn
     flipped = next(item for item, same in zip(mirrored, flips) if not same)
     torch.testing.assert_close(flipped["flow"][0], -data.flow[0][0].flip(-1))
+
+
+def test_flow_pairs_with_frame_steps_pair_a_frame_with_itself_its_next_and_the_one_after(cached):
+    """Step 0: the frame twice and zero flow; step 1: the item itself; step 2: the next item's
+    second frame with the chained flow. The last item has no next one and stays a step 1."""
+    _, data, _ = cached
+    keys = ("image1", "image2", "flow", "valid")
+    pairs = speed._Pairs(data, range(len(data)), keys, steps=speed.FRAME_STEPS)
+    torch.manual_seed(0)
+    seen = set()
+    for _ in range(60):
+        item = pairs[3]
+        assert torch.equal(item["image1"], data.image1[3])
+        if torch.equal(item["image2"], data.image1[3]):
+            assert not item["flow"].any() and item["valid"].all()
+            seen.add(0)
+        elif torch.equal(item["image2"], data.image2[3]):
+            assert torch.equal(item["flow"], data.flow[3])
+            seen.add(1)
+        else:
+            assert torch.equal(item["image2"], data.image2[4])
+            flow, valid = speed.chained_flow(data.flow[3], data.flow[4], data.valid[3],
+                                             data.valid[4])
+            assert torch.equal(item["flow"], flow) and torch.equal(item["valid"], valid)
+            seen.add(2)
+    assert seen == {0, 1, 2}
+    last = [pairs[len(data) - 1]["image2"] for _ in range(30)]
+    assert all(torch.equal(image, data.image2[-1]) or torch.equal(image, data.image1[-1])
+               for image in last)
+
+
+def test_flow_pairs_refuse_a_frame_step_they_cannot_build(cached):
+    _, data, _ = cached
+    with pytest.raises(ValueError, match="frame steps among 0, 1 and 2, got \\(3,\\)"):
+        speed._Pairs(data, range(len(data)), ("image1",), steps=(3,))

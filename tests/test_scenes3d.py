@@ -176,7 +176,7 @@ def test_driving_static_flow_is_the_radial_flow_of_forward_motion(drive):
 
 def test_driving_image2_warped_by_the_flow_reproduces_image1():
     drive = DrivingSequence(400, size=SIZE, seed=6, num_textures=8, occluder=True)
-    sample = drive[350]
+    sample = drive[330]
     valid = sample["valid"]
     assert valid.float().mean() > 0.6
     assert warp_error(sample["image2"], sample["image1"], sample["flow"], valid) < 0.01
@@ -200,3 +200,26 @@ def test_speed_profile_has_city_stops_and_highway_with_smooth_accelerations():
     acceleration = np.diff(speeds) * 20.0
     assert np.abs(acceleration).max() < 1.3 * MAX_ACCELERATION  # ramps plus the slow wander
 
+
+
+def test_independent_scenery_does_not_depend_on_the_speed_where_coupled_scenery_does():
+    """Two drives of one seed at 10 and at 30 m/s: the independent scenery lines each side of
+    the road with the same alternating stretches in both (the slow drive's road is shorter);
+    the coupled one is all city for the slow drive and all highway for the fast one."""
+    def drive(speed, scenery):
+        return DrivingSequence(200, size=(16, 24), seed=3, traffic=False, num_textures=4,
+                               frame_speeds=np.full(200, speed), scenery=scenery)
+    slow, fast = drive(10.0, "independent"), drive(30.0, "independent")
+    for side in (-1, 1):
+        common = slow.route.stretches[side][:-1]  # the last one is cut where the road ends
+        assert len(common) >= 10 and fast.route.stretches[side][:len(common)] == common
+        kinds = [kind for kind, _, _ in fast.route.stretches[side]]
+        assert all(a != b for a, b in zip(kinds, kinds[1:]))  # city and highway in turn
+        lengths = [stop - start for _, start, stop in fast.route.stretches[side][:-1]]
+        assert 10.0 <= min(lengths) and max(lengths) <= 30.0
+    assert slow.route.stretches[-1] != slow.route.stretches[1]  # each side has its own
+    def kinds(d):
+        return {kind for stretches in d.route.stretches.values() for kind, _, _ in stretches}
+    assert kinds(drive(10.0, "coupled")) == {"city"} and kinds(drive(30.0, "coupled")) == {"highway"}
+    with pytest.raises(ValueError, match="scenery"):
+        DrivingSequence(10, size=(16, 24), scenery="matched")

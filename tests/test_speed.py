@@ -112,7 +112,8 @@ def test_flow_quantile_keeps_the_pixels_the_naive_definition_keeps():
     camera = DrivingSequence(2, SIZE).camera
     flow = torch.from_numpy(rng.normal(0.0, 2.0, (2, 2, *SIZE)))
     depth = torch.from_numpy(rng.uniform(2.0, 80.0, (2, *SIZE)))
-    estimate = geometric_speed(flow, depth, camera, 20.0, flow_quantile=0.4).double().numpy()
+    estimate = geometric_speed(flow, depth, camera, 20.0, rotation=False,
+                               flow_quantile=0.4).double().numpy()
     y, x = np.mgrid[0:SIZE[0], 0:SIZE[1]].astype(np.float64)
     dx, dy = x - camera.cx, y - camera.cy
     r = np.hypot(dx, dy)
@@ -142,7 +143,8 @@ def test_geometric_speed_with_curves_removes_the_rotation(curved):
     relative = (estimate - batch["speed"]).abs() / batch["speed"]
     assert relative.max() < 0.02
     # without removing the rotation the same pixels give a worse estimate
-    ignored = geometric_speed(batch["flow"], batch["depth"], curved.camera, curved.fps, mask)
+    ignored = geometric_speed(batch["flow"], batch["depth"], curved.camera, curved.fps, mask,
+                              rotation=False)
     assert ((ignored - batch["speed"]).abs() / batch["speed"]).max() > relative.max()
 
 
@@ -258,8 +260,11 @@ def test_estimate_foe_finds_where_a_pitched_cameras_flow_lines_meet():
     assert foe[0].item() == pytest.approx(camera.cx, abs=1e-3)
     assert foe[1].item() == pytest.approx(camera.cy - camera.fy * math.tan(pitch), abs=1e-3)
     # the speed from the flow, with the estimated FOE: exact; with the principal point: off
-    exact = geometric_speed(flow, depth[None], camera, 1.0, foe=foe[None], min_radius=0.0)
-    naive = geometric_speed(flow, depth[None], camera, 1.0, min_radius=0.0)
+    exact = geometric_speed(flow, depth[None], camera, 1.0, foe=foe[None], min_radius=0.0,
+                            rotation=False)
+    naive = geometric_speed(flow, depth[None], camera, 1.0, min_radius=0.0, rotation=False)
+    with pytest.raises(ValueError, match="rotation=False"):
+        geometric_speed(flow, depth[None], camera, 1.0, foe=foe[None])
     assert exact.item() == pytest.approx(step, rel=1e-3)
     assert abs(naive.item() - step) > 0.01 * step
 
@@ -272,3 +277,25 @@ def test_median_smooth_removes_a_single_frame_spike_and_keeps_a_ramp():
     assert median_smooth(spiked, 3)[5].item() == pytest.approx(5.0, abs=1.0)
     with pytest.raises(ValueError, match="odd window"):
         median_smooth(ramp, 4)
+
+
+def test_geometric_speed_defaults_hold_on_a_turning_drive_with_estimated_flow():
+    """The defaults are for real video: a weaving drive at 12 m/s (yaw rates up to 4 deg/s),
+    OpenCV's Farneback flow, the true depth. At default arguments the median relative error is
+    within 10 %; with the rotation ignored and every pixel voting (the old defaults) it is not,
+    and switching off either default alone is worse than both on."""
+    from course_lib.classical import farneback
+    drive = DrivingSequence(201, (96, 128), seed=1, occluder=True, curves=True,
+                            frame_speeds=np.full(201, 12.0))
+    batch = _batch(drive, list(range(10, 200, 12)))
+    flow = torch.stack([farneback(a, b) for a, b in zip(batch["image1"], batch["image2"])])
+    mask = batch["valid"] & ~batch["hood"]
+
+    def median_error(**options):
+        estimate = geometric_speed(flow, batch["depth"], drive.camera, drive.fps, mask, **options)
+        return float(((estimate - batch["speed"]).abs() / batch["speed"]).median())
+
+    defaults = median_error()
+    assert defaults < 0.10
+    assert median_error(rotation=False, flow_quantile=0.0) > 0.10
+    assert median_error(rotation=False) > defaults and median_error(flow_quantile=0.0) > defaults

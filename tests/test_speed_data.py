@@ -195,3 +195,24 @@ def test_prepare_video_gives_the_regressors_inputs_of_a_real_video(tmp_path):
     assert batch["flow"].shape == (1, 2, 16, 64)
     model = build_regressor("NVIDIA (raw flow)", False, 10.0, 0.125)
     assert regressor_output(model, "NVIDIA (raw flow)", batch).shape == (1,)
+
+
+def test_chained_flow_is_the_forward_motion_over_two_frames():
+    """Two consecutive true flows chained, ``w_02(x) = w_01(x) + w_12(x + w_01(x))``, against
+    the closed form of a forward step over two frames, ``u = (x - c_x) T / (Z - T)`` with
+    ``T`` the distance driven from frame k to k + 2 and ``Z`` frame k's depth."""
+    from course_lib.experiments.speed import chained_flow
+    from course_lib.geometry import pixel_grid
+    drive = DrivingSequence(40, (48, 64), seed=4, traffic=False, frame_speeds=np.full(40, 12.0))
+    first, second = drive[20], drive[21]
+    flow, valid = chained_flow(first["flow"], second["flow"], first["valid"], second["valid"])
+    step = float(drive.positions[22] - drive.positions[20])
+    x, y = pixel_grid(48, 64)
+    depth = first["depth"]
+    static = valid & torch.isfinite(depth)
+    expected = torch.stack([(x - drive.camera.cx), (y - drive.camera.cy)]) * step / (depth - step)
+    error = (flow - expected).norm(dim=0)[static]
+    assert static.float().mean() > 0.3
+    assert float(error.median()) < 0.02 and float(error.quantile(0.95)) < 0.3
+    # a single step is half the motion: the chained flow is not the first flow again
+    assert float((first["flow"] - expected).norm(dim=0)[static].median()) > 0.2

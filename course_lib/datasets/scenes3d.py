@@ -310,7 +310,7 @@ class DrivingSequence(ProceduralDataset):
 
     With ``frame_speeds`` (m/s, one per frame) the positions are the trapezoid integral of the
     log, so item ``k``'s speed is ``(frame_speeds[k] + frame_speeds[k + 1]) / 2`` (the
-    convention of ``CommaSpeed``), and the scenery kind follows the speed (below 0.5 m/s a
+    convention of ``CommaSpeed``), and the segments' kind follows the speed (below 0.5 m/s a
     stop, from 18 m/s highway, city in between). With ``curves=True`` too, the log is followed
     along the road and the labelled speed is that of the (slightly longer) weaving path, at
     most 0.3 % more.
@@ -327,6 +327,10 @@ class DrivingSequence(ProceduralDataset):
         occluder: add the hood (and the ``hood`` mask). traffic: add the other cars.
         frame_speeds: optional ``(num_frames,)`` m/s, finite and non-negative: drive this log.
         curves: weave and turn; items get ``yaw_rate``.
+        scenery: ``"independent"`` (the default): city and highway scenery alternate along each
+            side of the road whatever the speed, so that no single frame tells the speed;
+            ``"coupled"``: city while slow, highway while fast, a shortcut that a regressor can
+            read without seeing any motion (kept to measure it, as notebook 06 does).
         brightness_change: gain ``g`` on ``image2``. noise_std: Gaussian noise on both images,
             drawn from ``rng([seed, k])``.
         num_textures: random textures for buildings, trees and cars.
@@ -335,7 +339,7 @@ class DrivingSequence(ProceduralDataset):
 
     def __init__(self, num_frames: int, size: tuple[int, int] = (96, 128), seed: int = 0,
                  fps: float = 20.0, occluder: bool = False, *, traffic: bool = True,
-                 frame_speeds=None, curves: bool = False,
+                 frame_speeds=None, curves: bool = False, scenery: str = "independent",
                  brightness_change: float = 0.0, noise_std: float = 0.0, num_textures: int = 48,
                  transform: Callable | None = None):
         checks = [(num_frames >= 2, "num_frames >= 2"), (fps > 0, "fps > 0"),
@@ -363,8 +367,9 @@ class DrivingSequence(ProceduralDataset):
         self.transform = transform
         rng = np.random.default_rng([seed, TEXTURE_POOL_KEY])
         textures = driving_textures(rng, num_textures, texture_side(self.size))
+        self.scenery = scenery
         self.route = DrivingRoute(rng, num_frames, fps, self.size, textures, occluder, traffic,
-                                  frame_speeds, curves)
+                                  frame_speeds, curves, scenery)
         self.positions = self.route.profile.positions
         centres = np.stack([self.route.view(k).centre.numpy() for k in range(num_frames)])
         self.speeds = (np.linalg.norm(np.diff(centres, axis=0), axis=1) * fps).astype(np.float32)

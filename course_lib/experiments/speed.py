@@ -8,16 +8,19 @@ command line trains are the very cache entries the notebook reloads:
   :func:`drive_data` renders that drive;
 * :func:`prepare_drive` renders a ``DrivingSequence`` once and keeps what every model needs
   (frames, true flow and depth, masks, Farneback and DIS flow) as a :class:`DriveData`.
-* :func:`train_depth_net` and :func:`train_flow_net` train the two helpers of the pipeline on
-  the drive's training items: a ``UNetDepth`` (notebook 04's model) and a ``FlowNetC``
-  (notebook 03's).
+* :func:`train_depth_net` and :func:`train_flow_net` train the helpers of the pipeline, a
+  ``UNetDepth`` (notebook 04's model), a ``FlowNetC`` and a ``PWCNet`` (notebook 03's), on
+  another drive (:func:`drive_data` with ``road="helper"``: another road, another speed log),
+  never on the drive they are measured on; :func:`add_helper_outputs` runs them on a drive.
 * :func:`train_regressor` trains one speed regressor (:data:`REGRESSORS`, with or without
   depth) with :func:`course_lib.train.fit`; :func:`predict_speeds` runs it on items.
 * :func:`geometric_rows` runs the geometric estimator of :mod:`course_lib.speed` with every
   flow and depth.
 * :func:`train_all`: the notebook's runs (:data:`RUNS`) in its order: :func:`train_helpers`
   (depth and flow nets), :func:`train_regressors` (the table's learned rows) and
-  :func:`train_leak_run` (the same model on the paper's random split).
+  :func:`train_leak_run` (the same model on the paper's random split), then
+  :func:`train_shortcut_runs` (the scenery shortcut: a one-frame model, and the NVIDIA nets on
+  a drive whose scenery follows the speed).
 
 Every training run is cached by name (class preset). The best epoch is chosen by the
 *training* loss, never by the validation loss, so that the validation numbers stay honest.
@@ -25,6 +28,7 @@ Every training run is cached by name (class preset). The best epoch is chosen by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -35,35 +39,36 @@ from torch.utils.data import DataLoader, Dataset
 
 from course_lib import config
 from course_lib.classical import dis, farneback
+from course_lib.datasets.base import capped_count
 from course_lib.datasets.scenes3d import DrivingSequence
+from course_lib.geometry import backward_warp
 from course_lib.losses.flow import multiscale_epe
 from course_lib.models.depth import UNetDepth
 from course_lib.models.flownet import FlowNetC
 from course_lib.models.pwcnet import PWCNet
 from course_lib.models.resnet import resnet18
 from course_lib.models.speed import INVERSE_DEPTH_UNIT, FlowSpeedNet, NvidiaSpeedNet
-from course_lib.speed import (block_split, disparity_scaled_flow, fit_scale, geometric_speed,
-                              hsv_flow_picture, random_split, speed_errors)
+from course_lib.speed import (FLOW_QUANTILE, block_split, disparity_scaled_flow, fit_scale,
+                              geometric_speed, hsv_flow_picture, random_split, speed_errors)
 from course_lib.synthetic.scenes import smooth_speed_log
 from course_lib.train import EarlyStopping, fit, per_process_batch, steps_per_epoch
 from course_lib.transforms import NVIDIA_INPUT_SIZE, hflip
 
-__all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "FLOW_QUANTILE", "KNOTS",
+__all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "KNOTS", "HELPER_KNOTS",
            "DriveData", "prepare_drive", "inverse_depth", "nvidia_input", "SpeedItems",
            "build_regressor", "regressor_output", "SpeedSettings", "speed_settings", "drive_data",
-           "depth_loss", "log_depth_to_depth", "train_depth_net", "flow_loss", "FLOW_NETS", "train_flow_net",
+           "depth_loss", "log_depth_to_depth", "train_depth_net", "flow_loss", "FLOW_NETS", "FRAME_STEPS",
+           "chained_flow", "train_flow_net",
            "predict_batches", "regressor_run_name", "train_regressor", "predict_speeds",
            "geometric_rows", "disparity_scaled_rows", "results_table", "DEPTH_INPUTS",
-           "REGRESSOR_VARIANTS", "LEAK_MODEL",
-           "RUNS", "train_helpers", "train_regressors", "learned_rows", "train_leak_run",
-           "train_all", "prepare_video"]
+           "REGRESSOR_VARIANTS", "LEAK_MODEL", "ONE_FRAME_MODEL", "SHORTCUT_MODELS", "SCENERIES",
+           "RUNS", "ROADS", "train_helpers", "add_helper_outputs", "train_regressors", "learned_rows", "train_leak_run",
+           "shortcut_variants", "train_shortcut_runs", "train_all", "prepare_video"]
 
 SKY_DEPTH = 200.0  # metres: the depth net learns the sky as "far" (farther than any speed pixel)
 NEAREST_DEPTH = 1.2  # metres: ln Z stays positive, as the depth head's output
 REGRESSORS = ("NVIDIA (HSV picture)", "NVIDIA (raw flow)", "FlowNetS", "FlowNetC", "FlowNet2-CSS")
 FLOW_SCALE = 4.0  # pixels: the NVIDIA net reads raw flow / 4
-FLOW_QUANTILE = 0.25  # the geometric estimator drops each item's quarter of pixels with the
-# least radial flow (chosen among 0, 1/4, 1/2, 3/4 on the training block, FlowNetC flow)
 
 
 @dataclass
@@ -166,9 +171,10 @@ class SpeedItems(Dataset):
 
 def build_regressor(name: str, depth: bool, initial_speed: float, width: float,
                     max_displacement: int = 4):
-    """One of :data:`REGRESSORS`; ``width`` multiplies its channels (FlowNets: 0.125 = 1/8)."""
+    """One of :data:`REGRESSORS` or :data:`ONE_FRAME_MODEL`; ``width`` multiplies its channels
+    (FlowNets: 0.125 = 1/8)."""
     if name.startswith("NVIDIA"):
-        channels = (3 if "HSV" in name else 2) + (1 if depth else 0)
+        channels = (2 if "raw flow" in name else 3) + (1 if depth else 0)
         return NvidiaSpeedNet(channels, width=min(1.0, 4 * width), initial_speed=initial_speed)
     encoder = {"FlowNetS": "S", "FlowNetC": "C", "FlowNet2-CSS": "CSS"}[name]
     return FlowSpeedNet(encoder, depth=depth, width=width, max_displacement=max_displacement,
@@ -176,8 +182,12 @@ def build_regressor(name: str, depth: bool, initial_speed: float, width: float,
 
 
 def regressor_output(model, name: str, batch: dict) -> torch.Tensor:
-    """``(B,)`` m/s of a regressor on a :class:`SpeedItems` batch."""
+    """``(B,)`` m/s of a regressor on a :class:`SpeedItems` batch (:data:`ONE_FRAME_MODEL`:
+    ``image1`` alone, resized to the NVIDIA net's input)."""
     depth = batch.get("inverse_depth")
+    if name == ONE_FRAME_MODEL:
+        return model(F.interpolate(batch["image1"], size=NVIDIA_INPUT_SIZE, mode="bilinear",
+                                   antialias=True, align_corners=False))
     if name.startswith("NVIDIA"):
         return model(nvidia_input(batch["flow"], "hsv" if "HSV" in name else "raw", depth))
     return model(batch["image1"], batch["image2"], depth)
@@ -188,6 +198,11 @@ def regressor_output(model, name: str, batch: dict) -> torch.Tensor:
 KNOTS = ((0, 12), (5, 12), (12, 28), (19, 28), (24, 16), (28, 16), (34, 0), (36, 0), (40, 8))
 """The class drive's speed log: (time s, speed m/s) knots joined by cosine ramps (city at
 12 m/s, a highway stretch at 28 m/s, a slower road, a stop and a start)."""
+
+HELPER_KNOTS = ((0, 20), (6, 20), (12, 6), (17, 6), (23, 32), (29, 32), (34, 0), (36, 0),
+                (40, 24))
+"""The helper drive's speed log (class preset): the speeds 0-32 m/s in another order, on
+another road (``SpeedSettings.helper_seed``), for the depth and flow nets."""
 
 
 @dataclass(frozen=True)
@@ -214,11 +229,22 @@ class SpeedSettings:
     width: float = 0.125                     # FlowNet channel multiplier
     max_displacement: int = 4
     seed: int = 0
+    scenery: str = "independent"             # DrivingSequence's scenery (SCENERIES)
+    helper_knots: tuple = HELPER_KNOTS       # the helper drive's speed log ...
+    helper_seed: int = 1                     # ... and road (DrivingSequence's seed)
+    new_road_seed: int = 2                   # the new road: the speed log `knots` on another road
 
     @property
     def data_key(self) -> str:
-        """Names the drive in the checkpoint cache."""
-        return f"drive0_{self.num_frames}_{self.size}_{self.num_blocks}_{self.gap}"
+        """Names the drive in the checkpoint cache (road, scenery, frames, speed log, split)."""
+        return (f"drive0_{self.scenery}_{self.num_frames}_{self.size}_{_knots_key(self.knots)}_"
+                f"{self.num_blocks}_{self.gap}")
+
+    @property
+    def helper_key(self) -> str:
+        """Names the helper drive in the checkpoint cache."""
+        return (f"drive{self.helper_seed}_{self.scenery}_{self.num_frames}_{self.size}_"
+                f"{_knots_key(self.helper_knots)}")
 
     def regressor_epochs(self, name: str) -> int:
         """The epochs of regressor ``name`` (:data:`REGRESSORS`)."""
@@ -227,10 +253,17 @@ class SpeedSettings:
         return self.css_epochs if name == "FlowNet2-CSS" else self.epochs
 
 
+def _knots_key(knots) -> str:
+    """The speed log as text: ``"t:v-t:v-..."``."""
+    return "-".join(f"{time:g}:{speed:g}" for time, speed in knots)
+
+
 def speed_settings() -> SpeedSettings:
     """The settings of the active preset (``COURSE_PRESET``)."""
     return SpeedSettings(num_frames=config.choose(tiny=41, class_=801),
                          knots=config.choose(tiny=((0, 8), (1, 16), (2, 10)), class_=KNOTS),
+                         helper_knots=config.choose(tiny=((0, 14), (1, 6), (2, 18)),
+                                                    class_=HELPER_KNOTS),
                          num_blocks=config.choose(tiny=2, class_=5),
                          gap=config.choose(tiny=3, class_=20),
                          epochs=config.choose(tiny=1, class_=16),
@@ -241,12 +274,26 @@ def speed_settings() -> SpeedSettings:
                          width=config.choose(tiny=0.0625, class_=0.125))
 
 
-def drive_data(settings: SpeedSettings, progress=None) -> tuple[DrivingSequence, DriveData]:
-    """The settings' drive (seed 0, with the hood, following the speed log) and its
-    :class:`DriveData` (:func:`prepare_drive`)."""
-    sequence = DrivingSequence(settings.num_frames, settings.size, seed=0, occluder=True,
-                               frame_speeds=smooth_speed_log(settings.knots, settings.num_frames,
-                                                             fps=20.0))
+ROADS = ("measured", "helper", "new")
+"""The drives of notebook 06 (:func:`drive_data`)."""
+
+
+def drive_data(settings: SpeedSettings, progress=None,
+               road: str = "measured") -> tuple[DrivingSequence, DriveData]:
+    """A drive of the settings (with the hood and the settings' scenery) and its
+    :class:`DriveData` (:func:`prepare_drive`). ``road``: ``"measured"``, the notebook's drive
+    (seed 0, ``settings.knots``), split into training and validation blocks; ``"helper"``, the
+    drive on which the depth and flow nets train (seed ``settings.helper_seed``,
+    ``settings.helper_knots``); ``"new"``, the same speed log on a road no model has seen
+    (seed ``settings.new_road_seed``)."""
+    if road not in ROADS:
+        raise ValueError(f"drive_data expects road in {ROADS}, got {road!r}")
+    seed, knots = {"measured": (0, settings.knots),
+                   "helper": (settings.helper_seed, settings.helper_knots),
+                   "new": (settings.new_road_seed, settings.knots)}[road]
+    sequence = DrivingSequence(settings.num_frames, settings.size, seed=seed, occluder=True,
+                               frame_speeds=smooth_speed_log(knots, settings.num_frames, fps=20.0),
+                               scenery=settings.scenery)
     return sequence, prepare_drive(sequence, settings.rows, progress)
 
 
@@ -270,13 +317,41 @@ def _train(model, name: str, train_set, val_set, loss_fn, settings: SpeedSetting
                **{"progress": False, **fit_options})
 
 
-class _Pairs(Dataset):
-    """Full frames of a :class:`DriveData` for the depth and flow nets; with ``mirror``, each
-    item is mirrored left-right (:func:`course_lib.transforms.hflip`: ``u -> -u``) with
-    probability 1/2, drawn from torch's global generator."""
+FRAME_STEPS = (0, 1, 2)
+"""The frame steps of the flow nets' training pairs (:class:`_Pairs`)."""
 
-    def __init__(self, data: DriveData, indices, keys, mirror: bool = False):
+
+def chained_flow(flow_01: torch.Tensor, flow_12: torch.Tensor, valid_01: torch.Tensor,
+                 valid_12: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The flow from frame 0 to frame 2 of two consecutive flows ``(2, H, W)`` px:
+
+    .. math:: w_{02}(x) = w_{01}(x) + w_{12}(x + w_{01}(x)),
+
+    ``w_12`` sampled bilinearly where ``w_01`` lands. Valid where ``valid_01``, the landing
+    point is inside frame 1 and ``valid_12`` holds there (all four neighbours' weight).
+    """
+    landed, inside = backward_warp(flow_12, flow_01)
+    still_valid, _ = backward_warp(valid_12[None].float(), flow_01)
+    return flow_01 + landed, valid_01 & inside & (still_valid[0] > 0.999)
+
+
+class _Pairs(Dataset):
+    """Full frames of a :class:`DriveData` for the depth and flow nets.
+
+    With ``mirror``, each item is mirrored left-right (:func:`course_lib.transforms.hflip`:
+    ``u -> -u``) with probability 1/2. With ``steps`` (``"image1", "image2", "flow", "valid"``
+    items of consecutive ``indices``), frame ``k`` is paired with frame ``k + s``, ``s`` drawn
+    from ``steps``: ``s = 0`` gives the frame twice and zero flow (a stop), ``s = 2`` the next
+    pair's second frame and the :func:`chained_flow` (the same road at twice the speed). Every
+    place of the drive is then seen at several speeds, so that its look does not tell its flow
+    and the net must match the two frames. Draws come from torch's global generator.
+    """
+
+    def __init__(self, data: DriveData, indices, keys, mirror: bool = False, steps=(1,)):
+        if not steps or not set(steps) <= {0, 1, 2}:
+            raise ValueError(f"_Pairs expects frame steps among 0, 1 and 2, got {steps}")
         self.data, self.indices, self.keys, self.mirror = data, np.asarray(indices), keys, mirror
+        self.steps = tuple(steps)
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -285,16 +360,36 @@ class _Pairs(Dataset):
         i = int(self.indices[position])
         return {key: getattr(self.data, key)[i] for key in self.keys}
 
+    def _stepped(self, position: int, step: int) -> dict:
+        i, data = int(self.indices[position]), self.data
+        if step == 0:
+            return {"image1": data.image1[i], "image2": data.image1[i],
+                    "flow": torch.zeros_like(data.flow[i]),
+                    "valid": torch.ones_like(data.valid[i])}
+        flow, valid = chained_flow(data.flow[i], data.flow[i + 1], data.valid[i],
+                                   data.valid[i + 1])
+        return {"image1": data.image1[i], "image2": data.image2[i + 1], "flow": flow,
+                "valid": valid}
+
+    def _has_next(self, position: int) -> bool:
+        """Whether the next item of ``indices`` is the next pair of the drive."""
+        return (position + 1 < len(self)
+                and self.indices[position + 1] == self.indices[position] + 1)
+
     def __getitem__(self, position: int) -> dict:
-        item = self._item(position)
+        step = (self.steps[0] if len(self.steps) == 1
+                else self.steps[int(torch.randint(len(self.steps), ()))])
+        if step == 2 and not self._has_next(position):
+            step = 1  # the last pair has no next one to chain
+        item = self._item(position) if step == 1 else self._stepped(position, step)
         return hflip(item) if self.mirror and torch.rand(()) < 0.5 else item
 
     def describe(self) -> dict:
-        """What keys the checkpoint cache (``course_lib.fingerprint``): the items, the mirroring
-        and three items as stored, not as drawn (a random mirror would change the key)."""
+        """What keys the checkpoint cache (``course_lib.fingerprint``): the items, the mirroring,
+        the steps and three items as stored, not as drawn (a random draw would change the key)."""
         probes = sorted({0, len(self) // 2, len(self) - 1})
         return {"keys": list(self.keys), "indices": self.indices, "mirror": self.mirror,
-                "probes": [self._item(position) for position in probes]}
+                "steps": self.steps, "probes": [self._item(position) for position in probes]}
 
 
 def depth_loss(model, batch) -> torch.Tensor:
@@ -313,16 +408,19 @@ def log_depth_to_depth(model, image: torch.Tensor) -> torch.Tensor:
     return torch.exp(model(image)[:, 0])
 
 
-def train_depth_net(data: DriveData, train_idx, val_idx, settings: SpeedSettings,
+def train_depth_net(helper: DriveData, data: DriveData, val_idx, settings: SpeedSettings,
                     width: int = 8, epochs: int | None = None, **fit_options):
-    """A ``UNetDepth`` on a ResNet-18 of ``width`` trained on frame 1 -> ``ln`` depth
-    (``epochs`` default ``settings.depth_epochs``; ``fit_options``: ``processes`` and
+    """A ``UNetDepth`` on a ResNet-18 of ``width`` trained on frame 1 -> ``ln`` depth on every
+    item of the ``helper`` drive, validated on ``data``'s ``val_idx`` (``epochs`` default
+    ``settings.depth_epochs``; ``fit_options``: ``processes`` and
     :func:`~course_lib.train.fit`'s keywords)."""
     torch.manual_seed(settings.seed)
     model = UNetDepth(resnet18(width=width))
-    history = _train(model, "speed_depth_unet", _Pairs(data, train_idx, ("image1", "depth")),
-                     _Pairs(data, val_idx, ("image1", "depth")), depth_loss, settings,
-                     epochs or settings.depth_epochs, run_config={"width": width, "target": "log"},
+    keys = ("image1", "depth")
+    history = _train(model, "speed_depth_unet", _Pairs(helper, range(len(helper)), keys),
+                     _Pairs(data, val_idx, keys), depth_loss, settings,
+                     epochs or settings.depth_epochs,
+                     run_config={"width": width, "target": "log", "data": settings.helper_key},
                      **fit_options)
     return model, history
 
@@ -336,16 +434,20 @@ def flow_loss(model, batch) -> torch.Tensor:
 FLOW_NETS = ("FlowNetC", "PWCNet")  # the flow nets of the geometric estimator
 
 
-def train_flow_net(data: DriveData, train_idx, val_idx, settings: SpeedSettings,
+def train_flow_net(helper: DriveData, data: DriveData, val_idx, settings: SpeedSettings,
                    epochs: int | None = None, architecture: str = "FlowNetC", **fit_options):
     """A ``FlowNetC`` (``settings.width``, correlation ``D = max_displacement``, stride 1) or
-    notebook 03's ``PWCNet`` (``architecture``) trained on the drive's true flow with the
-    multi-scale EPE of notebook 03 (``epochs`` default ``settings.flow_epochs``), as the run
-    ``speed_flownetc`` or ``speed_pwcnet``.
+    notebook 03's ``PWCNet`` (``architecture``) trained on the ``helper`` drive's true flow
+    (every item) with the multi-scale EPE of notebook 03, validated on ``data``'s ``val_idx``
+    (``epochs`` default ``settings.flow_epochs``), as the run ``speed_flownetc`` or
+    ``speed_pwcnet``.
 
-    The training pairs are mirrored at random: a mirrored drive is as physical as the drive
-    (flow ``(-u, v)``), and it keeps the net from memorising which side of the road holds
-    which scenery; without it the net's validation EPE is nearly twice its training EPE.
+    The training pairs are mirrored at random (a mirrored drive is as physical as the drive:
+    flow ``(-u, v)``) and paired at the frame steps :data:`FRAME_STEPS` (:class:`_Pairs`).
+    Without the steps, a place of one drive is seen at one speed only, and the nets learn the
+    flow from the look of the place instead of matching the frames: measured in the class
+    preset, fed the same frame twice they predicted a mean flow of 2.1 (FlowNetC) and 2.5 px
+    (PWC-Net) where the drive's true mean is 1.9 px; with the steps, 0.13 and 0.02 px.
     """
     if architecture not in FLOW_NETS:
         raise ValueError(f"architecture must be one of {FLOW_NETS}, got {architecture!r}")
@@ -353,9 +455,11 @@ def train_flow_net(data: DriveData, train_idx, val_idx, settings: SpeedSettings,
     model = (FlowNetC(settings.width, settings.max_displacement, stride=1)
              if architecture == "FlowNetC" else PWCNet())
     keys = ("image1", "image2", "flow", "valid")
-    history = _train(model, f"speed_{architecture.lower()}", _Pairs(data, train_idx, keys, mirror=True),
+    history = _train(model, f"speed_{architecture.lower()}",
+                     _Pairs(helper, range(len(helper)), keys, mirror=True, steps=FRAME_STEPS),
                      _Pairs(data, val_idx, keys), flow_loss, settings,
-                     epochs or settings.flow_epochs, run_config={"augment": "hflip"},
+                     epochs or settings.flow_epochs,
+                     run_config={"augment": "hflip+steps", "data": settings.helper_key},
                      **fit_options)
     return model, history
 
@@ -414,14 +518,15 @@ def predict_speeds(model, name: str, data: DriveData, indices,
 # ----------------------------------------------------------------------------- geometry
 
 def geometric_rows(data: DriveData, train_idx, flows: dict, depths: dict,
-                   rotation: bool = False, exclude_hood: bool = True,
+                   rotation: bool = True, exclude_hood: bool = True,
                    flow_quantile: float = FLOW_QUANTILE) -> dict:
     """Geometric speed of every item for every ``flow`` x ``depth`` (names -> tensors).
 
     ``depths`` maps names to ``(N, H, W)`` metres or to ``None`` for the constant-depth
     baseline, whose scale (the one depth, metres) is fitted by least squares on ``train_idx``.
     The pixels used are ``valid & ~hood`` (``exclude_hood=False``: ``valid``), less the
-    ``flow_quantile`` with the least radial flow (:func:`~course_lib.speed.geometric_speed`).
+    ``flow_quantile`` with the least radial flow; ``rotation``: estimate and remove a turn
+    (both as :func:`~course_lib.speed.geometric_speed`, whose defaults they are).
     Returns ``{(flow_name, depth_name): (N,) speeds}``.
     """
     results = {}
@@ -477,32 +582,64 @@ REGRESSOR_VARIANTS = tuple((name, depth) for name in REGRESSORS for depth in DEP
 LEAK_MODEL = "NVIDIA (raw flow)"
 """The model trained again on the paper's random split to measure the leak."""
 
+ONE_FRAME_MODEL = "NVIDIA (one frame)"
+"""The NVIDIA net on ``image1`` alone: it sees no motion, so whatever it gets right it reads
+from the scenery (a probe of the shortcut, not a speed model)."""
+
+SHORTCUT_MODELS = (ONE_FRAME_MODEL, "NVIDIA (HSV picture)", "NVIDIA (raw flow)")
+"""The models compared on the two sceneries to measure the shortcut."""
+
+SCENERIES = ("independent", "coupled")
+"""``DrivingSequence``'s scenery: the notebook's drive, and the drive whose scenery follows the
+speed."""
+
+
+def shortcut_variants() -> tuple[tuple[str, str], ...]:
+    """``(model, scenery)`` of the shortcut runs: :data:`SHORTCUT_MODELS` on both sceneries, but
+    the two flow models on the independent scenery are the table's rows already."""
+    return tuple((name, scenery) for scenery in SCENERIES for name in SHORTCUT_MODELS
+                 if scenery == "coupled" or name == ONE_FRAME_MODEL)
+
+
 RUNS = ("speed_depth_unet", "speed_flownetc", "speed_pwcnet",
         *(regressor_run_name(name, DEPTH_INPUTS[depth]) for name, depth in REGRESSOR_VARIANTS),
-        regressor_run_name(LEAK_MODEL, tag="random"))
+        regressor_run_name(LEAK_MODEL, tag="random"),
+        *(regressor_run_name(name, tag="" if scenery == "independent" else scenery)
+          for name, scenery in shortcut_variants()))
 """Checkpoint names of the notebook's runs, in training order."""
 
 
-def train_helpers(data: DriveData, train_idx, val_idx, settings: SpeedSettings, **fit_options):
-    """Train (or reload) the depth net and the two flow nets (:data:`FLOW_NETS`), and store
-    their predictions for every item in ``data.extra`` (``"predicted_depth"`` (N, H, W) m,
-    ``"flownet"`` and ``"pwcnet"`` (N, 2, H, W) px).
+def train_helpers(data: DriveData, val_idx, settings: SpeedSettings,
+                  helper: DriveData | None = None, **fit_options):
+    """Train (or reload) the depth net and the two flow nets (:data:`FLOW_NETS`) on the helper
+    drive (``helper``, rendered here when not given: :func:`drive_data` with ``road="helper"``),
+    validate them on ``data``'s ``val_idx``, and store their outputs for every item of ``data``
+    (:func:`add_helper_outputs`). They never see ``data``'s labels: a real dashcam video has
+    no true flow or depth, so its depth and flow nets must learn them elsewhere.
 
     Returns ``(depth_net, flow_nets, depth_history, flow_histories)``, the flow nets and their
     histories by architecture name, every net in eval mode.
     """
-    depth_net, depth_history = train_depth_net(data, train_idx, val_idx, settings, **fit_options)
+    helper = helper if helper is not None else drive_data(settings, road="helper")[1]
+    depth_net, depth_history = train_depth_net(helper, data, val_idx, settings, **fit_options)
     flow_nets, flow_histories = {}, {}
     for name in FLOW_NETS:
         flow_nets[name], flow_histories[name] = train_flow_net(
-            data, train_idx, val_idx, settings, architecture=name, **fit_options)
+            helper, data, val_idx, settings, architecture=name, **fit_options)
         flow_nets[name].eval()
     depth_net.eval()
+    add_helper_outputs(data, depth_net, flow_nets)
+    return depth_net, flow_nets, depth_history, flow_histories
+
+
+def add_helper_outputs(data: DriveData, depth_net, flow_nets: dict) -> None:
+    """Store the helpers' outputs for every item in ``data.extra``: ``"predicted_depth"``
+    ``(N, H, W)`` m, ``"flownet"`` and ``"pwcnet"`` ``(N, 2, H, W)`` px (the flow nets by name,
+    :data:`FLOW_NETS`)."""
     data.extra["predicted_depth"] = predict_batches(
         lambda image: log_depth_to_depth(depth_net, image), data, ["image1"])
     data.extra["flownet"] = predict_batches(flow_nets["FlowNetC"], data, ["image1", "image2"])
     data.extra["pwcnet"] = predict_batches(flow_nets["PWCNet"], data, ["image1", "image2"])
-    return depth_net, flow_nets, depth_history, flow_histories
 
 
 def train_regressors(data: DriveData, train_idx, val_idx, settings: SpeedSettings, flow_net,
@@ -537,6 +674,26 @@ def train_leak_run(data: DriveData, settings: SpeedSettings, **fit_options):
     return model, split
 
 
+def train_shortcut_runs(data: DriveData, settings: SpeedSettings, **fit_options) -> dict:
+    """The shortcut runs (:func:`shortcut_variants`) on the notebook's block split; ``data``
+    is the notebook's drive (``settings.scenery``, independent), and the coupled drive is
+    rendered here. Returns ``{(model, scenery): (model, DriveData)}``."""
+    train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
+                                     gap=settings.gap, seed=0)
+    drives = {settings.scenery: (settings, data)}
+    runs = {}
+    for name, scenery in shortcut_variants():
+        if scenery not in drives:
+            other = dataclasses.replace(settings, scenery=scenery)
+            drives[scenery] = (other, drive_data(other)[1])
+        run_settings, run_data = drives[scenery]
+        tag = "" if scenery == "independent" else scenery
+        model, _ = train_regressor(name, run_data, train_idx, val_idx, run_settings, tag=tag,
+                                   **fit_options)
+        runs[(name, scenery)] = (model, run_data)
+    return runs
+
+
 def train_all(settings: SpeedSettings | None = None, data: DriveData | None = None,
               processes: int = 1, **fit_options) -> dict:
     """Train (or reload) the notebook's runs in its order; the models by checkpoint name
@@ -550,24 +707,28 @@ def train_all(settings: SpeedSettings | None = None, data: DriveData | None = No
     train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
                                      gap=settings.gap, seed=0)
     options = {"processes": processes, **fit_options}
-    depth_net, flow_nets, _, _ = train_helpers(data, train_idx, val_idx, settings, **options)
+    depth_net, flow_nets, _, _ = train_helpers(data, val_idx, settings, **options)
     regressors = train_regressors(data, train_idx, val_idx, settings, flow_nets["FlowNetC"], **options)
     leaky, _ = train_leak_run(data, settings, **options)
+    shortcut = train_shortcut_runs(data, settings, **options)
     models = {"speed_depth_unet": depth_net, "speed_flownetc": flow_nets["FlowNetC"],
               "speed_pwcnet": flow_nets["PWCNet"]}
     models.update({regressor_run_name(name, DEPTH_INPUTS[depth]): model
                    for (name, depth), model in regressors.items()})
     models[regressor_run_name(LEAK_MODEL, tag="random")] = leaky
+    models.update({regressor_run_name(name, tag="" if scenery == "independent" else scenery): model
+                   for (name, scenery), (model, _) in shortcut.items()})
     return models
 
 
 def prepare_video(dataset, size: tuple[int, int], rows: tuple[int, int], count: int) -> DriveData:
     """The first ``count`` items of a real video dataset (``image1, image2, speed``, e.g.
-    ``CommaSpeed``) resized to ``size``, with Farneback and DIS flow. It has no true flow or
+    ``CommaSpeed``; all of them, with a warning, if it holds fewer) resized to ``size``, with
+    Farneback and DIS flow. It has no true flow or
     depth: ``flow`` is zero, ``depth`` is ``inf`` and ``valid`` False, so that only the
     regressors without depth use it."""
     parts = {key: [] for key in ("image1", "image2", "farneback", "dis", "speed")}
-    for index in range(min(count, len(dataset))):
+    for index in range(capped_count(count, len(dataset), f"{type(dataset).__name__} frame pairs")):
         sample = dataset[index]
         pair = [F.interpolate(sample[key][None], size=size, mode="bilinear", antialias=True,
                               align_corners=False)[0] for key in ("image1", "image2")]

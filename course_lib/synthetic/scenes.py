@@ -504,6 +504,29 @@ def _traffic(rng: np.random.Generator, duration: float, route_end: float, pick) 
     return Traffic(np.array(x), np.array(y0), np.array(speed), textures)
 
 
+SCENERY_MODES = ("independent", "coupled")
+SCENERY_STRETCH = (10.0, 30.0)  # metres: the length range of one stretch of independent scenery
+
+
+def alternating_stretches(rng: np.random.Generator, end: float) -> list[tuple[str, float, float]]:
+    """Stretches ``(kind, start_y, end_y)`` of one side of the road, from 30 m behind the start
+    to ``end``: city and highway in turn (the first a coin flip), each ``SCENERY_STRETCH``
+    metres long, drawn without looking at the speed.
+
+    Short alternating stretches make the scenery a poor clue to the speed: every stretch of
+    100 m or more is about half city and half highway, at 10 m/s as at 30 m/s. The lengths are
+    drawn one after the other from ``rng``, so two drives of one seed share their first
+    stretches whatever their length."""
+    kinds = ("city", "highway")
+    first = int(rng.integers(2))
+    stretches, start = [], -30.0
+    while start < end:
+        stop = min(end, start + rng.uniform(*SCENERY_STRETCH))
+        stretches.append((kinds[(first + len(stretches)) % 2], start, stop))
+        start = stop
+    return stretches
+
+
 class DrivingRoute:
     """A straight four-lane road driven along ``+Y`` with a speed profile, and its scenery.
 
@@ -511,10 +534,14 @@ class DrivingRoute:
     the road (the horizon is the middle row); it only translates along its optical axis, so
     the static world's flow is the radial field of a forward motion. With ``curves=True`` it
     follows a gentle S-shaped path inside the lane (:class:`Weave`) and turns with it, which
-    rotates the camera as a bend would (yaw rates up to ``MAX_YAW_RATE``). Scenery follows the
-    profile: buildings, lamps and parked cars along city segments (stops included), trees,
-    lamp posts and guard rails along highway segments. Cars on the three other lanes move at
-    their lane's speed.
+    rotates the camera as a bend would (yaw rates up to ``MAX_YAW_RATE``). The scenery is city
+    (buildings, lamps and parked cars) or highway (trees, lamp posts and guard rails) along
+    stretches of the road. With ``scenery="independent"`` (the default) each side of the road
+    has its own :func:`alternating_stretches`, so that the scenery says nothing about the
+    speed. With ``scenery="coupled"`` it follows the profile (city along city segments and
+    stops, highway along highway segments), so that trees mean "fast": a shortcut that a speed
+    regressor can read from a single frame (notebook 06 measures it). Cars on the three other
+    lanes move at their lane's speed.
     The optional hood is a dark box fixed to the camera at the bottom of the view (it moves
     with the camera, so its flow is exactly zero).
 
@@ -527,12 +554,18 @@ class DrivingRoute:
         occluder: add the hood. traffic: add the other cars.
         frame_speeds: optional ``(num_frames,)`` m/s to drive instead of a random profile
             (:func:`profile_from_speeds`). curves: weave and turn (:class:`Weave`).
+        scenery: ``"independent"`` or ``"coupled"`` (above).
+
+    Attributes: ``stretches``, ``{side: [(kind, start_y, end_y), ...]}`` for the left
+    (``side = -1``) and right (``+1``) side of the road.
     """
 
     def __init__(self, rng: np.random.Generator, num_frames: int, fps: float,
                  size: tuple[int, int], textures: TextureAtlas, occluder: bool = False,
                  traffic: bool = True, frame_speeds: np.ndarray | None = None,
-                 curves: bool = False):
+                 curves: bool = False, scenery: str = "independent"):
+        if scenery not in SCENERY_MODES:
+            raise ValueError(f"DrivingRoute expects scenery in {SCENERY_MODES}, got {scenery!r}")
         self.profile = (speed_profile(rng, num_frames, fps) if frame_speeds is None
                         else profile_from_speeds(frame_speeds, fps))
         self.fps, self.size, self.textures = fps, size, textures
@@ -552,10 +585,14 @@ class DrivingRoute:
         for side in (-1.0, 1.0):
             parts.append(rectangle((side * (ROAD_HALF_WIDTH + 40), middle, 0), (1, 0, 0), (0, 1, 0),
                                    (40, length / 2), grass, (3.0, 3.0), two_sided=False))
-        for kind, start_y, end_y in self._stretches(end):
-            for side in (-1.0, 1.0):
-                scenery = _highway_side if kind == "highway" else _city_side
-                parts += scenery(rng, side, start_y, end_y, pick)
+        layout_seed = int(rng.integers(2**32))  # one stream per side: see alternating_stretches
+        self.stretches = {side: (self._coupled_stretches(end) if scenery == "coupled" else
+                                 alternating_stretches(np.random.default_rng([layout_seed, i]), end))
+                          for i, side in enumerate((-1, 1))}
+        for side, stretches in self.stretches.items():
+            for kind, start_y, end_y in stretches:
+                lining = _highway_side if kind == "highway" else _city_side
+                parts += lining(rng, float(side), start_y, end_y, pick)
         self.static = Faces.concat(parts)
         self._static_y = _y_range(self.static)
         duration = num_frames / fps
@@ -566,7 +603,7 @@ class DrivingRoute:
         top_speed = float(self.profile.speeds.max(initial=0.0))
         self.weave = Weave.for_speeds(rng, top_speed) if curves else None
 
-    def _stretches(self, end: float) -> list[tuple[str, float, float]]:
+    def _coupled_stretches(self, end: float) -> list[tuple[str, float, float]]:
         """Road stretches ``(kind, start_y, end_y)`` where the segments are driven (a stop is
         city)."""
         times = np.arange(len(self.profile.positions)) / self.fps
