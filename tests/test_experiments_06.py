@@ -80,7 +80,7 @@ def test_the_notebooks_own_calls_load_the_same_runs(cached, monkeypatch):
     leaky, (random_train, random_val) = speed.train_leak_run(data, settings, **options)
     assert len(random_train) + len(random_val) == len(data)
     shortcut = speed.train_shortcut_runs(data, settings, **options)
-    assert set(shortcut) == set(speed.shortcut_variants())
+    assert set(shortcut) == set(speed.SHORTCUT_VARIANTS)
     loaded = {"speed_depth_unet": depth_net, "speed_flownetc": flow_nets["FlowNetC"],
               "speed_pwcnet": flow_nets["PWCNet"],
               speed.regressor_run_name(speed.LEAK_MODEL, tag="random"): leaky}

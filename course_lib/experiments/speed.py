@@ -50,7 +50,7 @@ from course_lib.models.resnet import resnet18
 from course_lib.models.speed import INVERSE_DEPTH_UNIT, FlowSpeedNet, NvidiaSpeedNet
 from course_lib.speed import (FLOW_QUANTILE, block_split, disparity_scaled_flow, fit_scale,
                               geometric_speed, hsv_flow_picture, random_split, speed_errors)
-from course_lib.synthetic.scenes import smooth_speed_log
+from course_lib.synthetic.scenes import SCENERY_MODES, smooth_speed_log
 from course_lib.train import EarlyStopping, fit, per_process_batch, steps_per_epoch
 from course_lib.transforms import NVIDIA_INPUT_SIZE, hflip
 
@@ -61,9 +61,9 @@ __all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "REGRESSORS", "FLOW_SCALE", "KNOTS", "H
            "chained_flow", "train_flow_net",
            "predict_batches", "regressor_run_name", "train_regressor", "predict_speeds",
            "geometric_rows", "disparity_scaled_rows", "results_table", "DEPTH_INPUTS",
-           "REGRESSOR_VARIANTS", "LEAK_MODEL", "ONE_FRAME_MODEL", "SHORTCUT_MODELS", "SCENERIES",
+           "REGRESSOR_VARIANTS", "LEAK_MODEL", "ONE_FRAME_MODEL", "SHORTCUT_MODELS",
            "RUNS", "ROADS", "train_helpers", "add_helper_outputs", "train_regressors", "learned_rows", "train_leak_run",
-           "shortcut_variants", "train_shortcut_runs", "train_all", "prepare_video"]
+           "SHORTCUT_VARIANTS", "train_shortcut_runs", "train_all", "prepare_video"]
 
 SKY_DEPTH = 200.0  # metres: the depth net learns the sky as "far" (farther than any speed pixel)
 NEAREST_DEPTH = 1.2  # metres: ln Z stays positive, as the depth head's output
@@ -229,7 +229,7 @@ class SpeedSettings:
     width: float = 0.125                     # FlowNet channel multiplier
     max_displacement: int = 4
     seed: int = 0
-    scenery: str = "independent"             # DrivingSequence's scenery (SCENERIES)
+    scenery: str = "independent"             # DrivingSequence's scenery (SCENERY_MODES)
     helper_knots: tuple = HELPER_KNOTS       # the helper drive's speed log ...
     helper_seed: int = 1                     # ... and road (DrivingSequence's seed)
     new_road_seed: int = 2                   # the new road: the speed log `knots` on another road
@@ -589,23 +589,17 @@ from the scenery (a probe of the shortcut, not a speed model)."""
 SHORTCUT_MODELS = (ONE_FRAME_MODEL, "NVIDIA (HSV picture)", "NVIDIA (raw flow)")
 """The models compared on the two sceneries to measure the shortcut."""
 
-SCENERIES = ("independent", "coupled")
-"""``DrivingSequence``'s scenery: the notebook's drive, and the drive whose scenery follows the
-speed."""
-
-
-def shortcut_variants() -> tuple[tuple[str, str], ...]:
-    """``(model, scenery)`` of the shortcut runs: :data:`SHORTCUT_MODELS` on both sceneries, but
-    the two flow models on the independent scenery are the table's rows already."""
-    return tuple((name, scenery) for scenery in SCENERIES for name in SHORTCUT_MODELS
-                 if scenery == "coupled" or name == ONE_FRAME_MODEL)
+SHORTCUT_VARIANTS = tuple((name, scenery) for scenery in SCENERY_MODES for name in SHORTCUT_MODELS
+                          if scenery == "coupled" or name == ONE_FRAME_MODEL)
+"""``(model, scenery)`` of the shortcut runs: :data:`SHORTCUT_MODELS` on both sceneries, but the
+two flow models on the independent scenery are the table's rows already."""
 
 
 RUNS = ("speed_depth_unet", "speed_flownetc", "speed_pwcnet",
         *(regressor_run_name(name, DEPTH_INPUTS[depth]) for name, depth in REGRESSOR_VARIANTS),
         regressor_run_name(LEAK_MODEL, tag="random"),
         *(regressor_run_name(name, tag="" if scenery == "independent" else scenery)
-          for name, scenery in shortcut_variants()))
+          for name, scenery in SHORTCUT_VARIANTS))
 """Checkpoint names of the notebook's runs, in training order."""
 
 
@@ -675,14 +669,14 @@ def train_leak_run(data: DriveData, settings: SpeedSettings, **fit_options):
 
 
 def train_shortcut_runs(data: DriveData, settings: SpeedSettings, **fit_options) -> dict:
-    """The shortcut runs (:func:`shortcut_variants`) on the notebook's block split; ``data``
+    """The shortcut runs (:data:`SHORTCUT_VARIANTS`) on the notebook's block split; ``data``
     is the notebook's drive (``settings.scenery``, independent), and the coupled drive is
     rendered here. Returns ``{(model, scenery): (model, DriveData)}``."""
     train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
                                      gap=settings.gap, seed=0)
     drives = {settings.scenery: (settings, data)}
     runs = {}
-    for name, scenery in shortcut_variants():
+    for name, scenery in SHORTCUT_VARIANTS:
         if scenery not in drives:
             other = dataclasses.replace(settings, scenery=scenery)
             drives[scenery] = (other, drive_data(other)[1])
