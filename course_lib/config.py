@@ -6,8 +6,13 @@ Every notebook reads its sizes from the *preset*, chosen by the environment vari
 =========  =====================================================================
 ``tiny``   pytest and CI: seconds per notebook, results only roughly right
 ``class``  the default: a few minutes per notebook on a 2-core laptop CPU
-``full``   reproduces the reported tables; a GPU is welcome
+``full``   the sources' scale where they state it (a Flying Chairs-sized set, a
+           FlyingThings3D-sized one, the speed paper's epochs): hours to days, for a GPU
+           machine with 32 GB of memory
 =========  =====================================================================
+
+``python -m course_lib.experiments --list --preset full`` prints every run's optimizer steps
+and its estimated time on this machine and on one GPU.
 
 A notebook states its sizes in one readable line per quantity::
 
@@ -37,8 +42,8 @@ import numpy as np
 import torch
 
 __all__ = ["PRESETS", "DEFAULT_PRESET", "DEVICES", "RETRAIN_WORDS", "preset", "choose",
-           "uses_checkpoint_cache", "retrain_requested", "seed_everything", "device", "data_root",
-           "describe"]
+           "uses_checkpoint_cache", "keeps_rendered_data", "loader_workers", "retrain_requested",
+           "seed_everything", "device", "data_root", "describe"]
 
 PRESETS = ("tiny", "class", "full")
 DEFAULT_PRESET = "class"
@@ -70,6 +75,19 @@ def choose(*, tiny, class_, full=None):
 def uses_checkpoint_cache() -> bool:
     """Whether trained checkpoints are cached and reloaded (class and full, never tiny)."""
     return preset() != "tiny"
+
+
+def keeps_rendered_data() -> bool:
+    """Whether a rendered training set is kept in memory (tiny and class) or rendered again on
+    the fly every epoch by :func:`loader_workers` processes (full: a source-sized set of
+    float32 samples, e.g. 22,232 Flying Chairs-sized pairs, would need about 100 GB)."""
+    return preset() != "full"
+
+
+def loader_workers() -> int:
+    """DataLoader worker processes for a training set: 0 while rendered samples are kept
+    (tiny, class), else all cores but one, at most 8 (full)."""
+    return 0 if keeps_rendered_data() else max(1, min(8, (os.cpu_count() or 2) - 1))
 
 
 def retrain_requested() -> bool:

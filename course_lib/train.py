@@ -67,15 +67,17 @@ from typing import Callable, Iterator
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from course_lib import config, distributed
 from course_lib.checkpoints import (CheckpointError, check_writable, checkpoint_path,
                                     load_checkpoint, load_weights, save_checkpoint)
+from course_lib.estimates import estimate_run
 from course_lib.fingerprint import describe, describe_loader, key_of
 
 __all__ = ["EarlyStopping", "History", "TrainingDiverged", "evaluate", "fit", "planning",
-           "per_process_batch", "run_description", "steps_per_epoch"]
+           "per_process_batch", "run_description", "steps_per_epoch", "training_loader"]
 
 LossFn = Callable[[torch.nn.Module, object], "torch.Tensor | dict[str, torch.Tensor]"]
 SCHEDULER_STEPS = ("batch", "epoch")
@@ -214,8 +216,9 @@ _plan: list[dict] | None = None  # set by planning(): fit lists its runs instead
 def planning() -> Iterator[list[dict]]:
     """Inside this block :func:`fit` trains nothing: it lists the runs it would train.
 
-    Yields a list that fills with ``{"name", "path", "cached"}`` per call of ``fit`` with a
-    checkpoint name (the cache key is computed in every preset). A finished cached run is
+    Yields a list that fills with ``{"name", "path", "cached"}`` and the run's optimizer steps
+    and estimated seconds (:func:`course_lib.estimates.estimate_run`) per call of ``fit`` with
+    a checkpoint name (the cache key is computed in every preset). A finished cached run is
     loaded as usual, so that runs built on it (a stacked network) get their true keys; a run
     that is not cached returns an empty :class:`History` and leaves the model as it was.
     ``python -m course_lib.experiments --list`` uses it.
@@ -258,6 +261,16 @@ def per_process_batch(global_batch: int, processes: int) -> int:
         raise ValueError(f"the global batch {global_batch} does not split evenly over "
                          f"{processes} processes")
     return global_batch // processes
+
+
+def training_loader(dataset, batch_size: int, **options) -> DataLoader:
+    """A shuffling DataLoader of a training set, with :func:`course_lib.config.loader_workers`
+    worker processes (none in tiny and class, where the rendered samples are kept; several in
+    full, where they are rendered on the fly and the workers stay up between epochs).
+    ``options`` go to the DataLoader (``drop_last``, ``generator``, ``collate_fn``)."""
+    workers = config.loader_workers()
+    return DataLoader(dataset, batch_size=batch_size, shuffle=True, num_workers=workers,
+                      persistent_workers=workers > 0, **options)
 
 
 def steps_per_epoch(num_samples: int, global_batch: int, drop_last: bool = False) -> int:
@@ -468,7 +481,9 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
             world_size=ctx.world_size)
         path = checkpoint_path(checkpoint, key_of(description))
         if _plan is not None:
-            _plan.append({"name": checkpoint, "path": path, "cached": _is_finished(path)})
+            _plan.append({"name": checkpoint, "path": path, "cached": _is_finished(path),
+                          **estimate_run(model, optimizer, loss_fn, train_loader, epochs,
+                                         max_steps, device)})
             if not _plan[-1]["cached"]:
                 return History(stop_reason="not trained (planning)")
         check_writable(path.parent)

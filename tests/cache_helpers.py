@@ -1,15 +1,26 @@
 """Helpers of the tests that train a notebook's runs and reload them from the cache."""
 
+import inspect
+from pathlib import Path
+
 import torch
 
 
-def trap_training(monkeypatch) -> None:
+def trap_training(monkeypatch, planning: bool = False) -> None:
     """Make any backward pass fail: what runs afterwards must load from the cache, not train.
 
+    ``planning=True`` lets through the one step that ``course_lib.estimates`` times on a copy
+    of each model while ``train.planning()`` lists the runs.
     (Patching ``Adam.step`` instead would change the cache key of a run whose loss function
     holds its scheduler, and so its optimizer: notebook 05's DispNet.)
     """
+    backward = torch.Tensor.backward
+
     def must_not_train(self, *args, **kwargs):
+        if planning and any(Path(frame.filename).name == "estimates.py"
+                            and Path(frame.filename).parent.name == "course_lib"
+                            for frame in inspect.stack(context=0)):
+            return backward(self, *args, **kwargs)
         raise AssertionError("trained instead of loading from the cache")
 
     monkeypatch.setattr(torch.Tensor, "backward", must_not_train)

@@ -19,7 +19,8 @@ from torch import nn  # noqa: E402
 
 from course_lib.losses import (dense_depth_loss, masked_l1, masked_l2,  # noqa: E402
                                masked_smooth_l1, scale_invariant_log_loss)
-from course_lib.metrics import epe, evaluate_depth, evaluate_flow, predict_depth  # noqa: E402
+from course_lib.metrics import (at_lower_resolution, epe, evaluate_depth,  # noqa: E402
+                                evaluate_flow, predict_depth)
 from course_lib.viz import (flow_to_color, plot_flow, plot_quiver,  # noqa: E402
                             show_depth_predictions)
 
@@ -224,3 +225,71 @@ def test_depth_figure_takes_a_single_sample():
                                     {"model": sample["depth"] * 1.1}, sample["valid"])
     assert len(figure.axes) >= 4
     plt.close(figure)
+
+
+# ------------------------------------------------------------- real sizes (issue 23)
+
+def flow_pair(height, width, error):
+    """A pair whose estimate below is off by ``error`` px: the true flow is 0, the estimate
+    reads ``u`` from the first image's red channel."""
+    return {"image1": torch.full((3, height, width), error), "image2": torch.zeros(3, height, width),
+            "flow": torch.zeros(2, height, width), "valid": torch.ones(height, width, dtype=torch.bool)}
+
+
+def red_as_u(image1, image2):
+    return torch.stack([image1[0], torch.zeros_like(image1[0])])
+
+
+def test_flow_of_samples_that_differ_in_size_is_pooled_over_all_their_valid_pixels():
+    """KITTI's frames differ in size. Sample A (4 x 4) is off by 1 px everywhere, sample B
+    (2 x 4) by 4 px: pooled EPE (16 * 1 + 8 * 4) / 24, per image (1 + 4) / 2; only B's pixels
+    are outliers (more than 3 px and 5 % of the true motion)."""
+    samples = [flow_pair(4, 4, 1.0), flow_pair(2, 4, 4.0)]
+    pooled = evaluate_flow(red_as_u, samples, batch_size=1)
+    per_image = evaluate_flow(red_as_u, samples, batch_size=1, average="image")
+    assert pooled["epe"] == pytest.approx(48 / 24) and per_image["epe"] == pytest.approx(2.5)
+    assert pooled["fl"] == pytest.approx(8 / 24) and per_image["fl"] == pytest.approx(0.5)
+
+
+def test_at_lower_resolution_scales_a_flow_back_by_the_factor():
+    """An estimator that answers a constant (1.5, -0.5) px at 1/4 of the size means
+    (6, -2) px at full size, on a frame whose sides are not multiples of 4."""
+    seen = []
+
+    def constant(image1, image2):
+        seen.append(tuple(image1.shape))
+        return torch.tensor([1.5, -0.5]).view(2, 1, 1).expand(2, *image1.shape[-2:])
+    frame = torch.rand(3, 37, 50)
+    flow = at_lower_resolution(constant, 4)(frame, frame)
+    assert seen == [(3, 9, 12)] and flow.shape == (2, 37, 50)
+    np.testing.assert_allclose(flow[0].numpy(), 6.0, rtol=1e-6)
+    np.testing.assert_allclose(flow[1].numpy(), -2.0, rtol=1e-6)
+
+
+def test_at_lower_resolution_of_a_stereo_method_keeps_its_holes_where_they_were():
+    """A method that answers 5 px on the left half of the small view and leaves the right half
+    a hole gives 10 px with the left half of the full view estimated, at factor 2."""
+    def half_known(left, right):
+        known = torch.zeros(left.shape[-2:], dtype=torch.bool)
+        known[:, : left.shape[-1] // 2] = True
+        return torch.full(left.shape[-2:], 5.0), known
+    view = torch.rand(3, 8, 16)
+    disparity, known = at_lower_resolution(half_known, 2)(view, view)
+    assert disparity.shape == known.shape == (8, 16) and known.dtype == torch.bool
+    np.testing.assert_allclose(disparity.numpy(), 10.0, rtol=1e-6)
+    assert known[:, :8].all() and not known[:, 8:].any()
+
+
+class ConstantFlowNet(nn.Module):
+    """A two-view network that answers the flow (1, 2) px at every pixel of its input."""
+
+    def forward(self, image1, image2):
+        flow = torch.tensor([1.0, 2.0]).view(1, 2, 1, 1)
+        return flow.expand(image1.shape[0], 2, *image1.shape[-2:])
+
+
+def test_at_lower_resolution_runs_a_network_on_a_batch_of_one():
+    frames = torch.rand(3, 16, 16)
+    flow = at_lower_resolution(ConstantFlowNet(), 4)(frames, frames)
+    assert flow.shape == (2, 16, 16)
+    np.testing.assert_allclose(flow[1].numpy(), 8.0, rtol=1e-6)

@@ -11,18 +11,13 @@ import torch
 
 from course_lib.experiments import stereo
 
+from cache_helpers import trap_training
+
 
 def small_training(**changes):
     base = stereo.StereoTraining(size=(64, 64), n_train=8, n_val=4, n_test=4, width=0.125,
                                  max_displacement=2, epochs=1, batch_size=4, warmup=2)
     return dataclasses.replace(base, **changes)
-
-
-def trap_training(monkeypatch):
-    def must_not_train(self, closure=None):
-        raise AssertionError("trained instead of loading")
-
-    monkeypatch.setattr(torch.optim.Adam, "step", must_not_train)
 
 
 @pytest.fixture
@@ -60,7 +55,7 @@ def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(shrunk
 
 def test_planning_lists_every_run_as_not_cached_and_trains_nothing(shrunk, monkeypatch):
     from course_lib.train import planning
-    trap_training(monkeypatch)
+    trap_training(monkeypatch, planning=True)
     with planning() as plan:
         models = stereo.train_all(use_cache=True, progress=False)
     assert [run["name"] for run in plan] == list(stereo.RUNS)

@@ -97,7 +97,7 @@ def test_planning_lists_every_run_without_training(tmp_path, monkeypatch):
     monkeypatch.setattr(speed, "speed_settings", small_settings)
     monkeypatch.setenv("COURSE_PRESET", "tiny")
     monkeypatch.setenv("COURSE_DATA", str(tmp_path))
-    trap_training(monkeypatch)
+    trap_training(monkeypatch, planning=True)
     with planning() as plan:
         speed.train_all(progress=False)
     assert [run["name"] for run in plan] == list(speed.RUNS)

@@ -58,7 +58,7 @@ def test_train_all_caches_each_run_once_and_the_notebook_functions_reload_them(n
 
 def test_planning_lists_every_run_of_an_empty_root_and_trains_nothing(notebook_root,
                                                                       monkeypatch):
-    trap_training(monkeypatch)
+    trap_training(monkeypatch, planning=True)
     with train.planning() as plan:
         experiment.train_all(progress=False)
     assert [entry["name"] for entry in plan] == list(experiment.RUNS)

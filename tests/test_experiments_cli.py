@@ -54,12 +54,39 @@ def trained_archive(instructor, monkeypatch):
     return instructor / "notebook03.tar"
 
 
+def listed_runs(output: str) -> dict[str, list[str]]:
+    """The rows of ``--list``: run name -> [cached, steps, this machine, one GPU, checkpoint]."""
+    rows = {}
+    for line in output.splitlines():
+        cells = line.split()
+        if cells and cells[0] in flow.RUNS:
+            rows[cells[0]] = [cells[1], cells[2], " ".join(cells[3:5]), " ".join(cells[5:7]),
+                              cells[7]]
+    return rows
+
+
 def test_list_shows_each_run_and_whether_it_is_cached(trained_archive, capsys):
     assert command_line.main(["03", "--list"]) == 0
-    listing = capsys.readouterr().out
-    for name in flow.RUNS:
-        assert f"{name} " in listing
-    assert listing.count("not cached") == 0 and listing.count("cached") == len(flow.RUNS)
+    rows = listed_runs(capsys.readouterr().out)
+    assert sorted(rows) == sorted(flow.RUNS)
+    assert all(row[0] == "yes" for row in rows.values())
+
+
+def test_list_counts_the_optimizer_steps_of_every_run(monkeypatch, tmp_path, capsys):
+    """16 pairs in batches of 8 are 2 steps an epoch; FlowNetS, FlowNetC and PWCNet train 3
+    epochs, each stage of FlowNet2-CSS 2."""
+    monkeypatch.setattr(flow, "flow_settings",
+                        lambda: small_settings(epochs=3, stage_epochs=2))
+    monkeypatch.setenv("COURSE_PRESET", "tiny")
+    use_root(monkeypatch, tmp_path)
+    assert command_line.main(["03", "--list"]) == 0
+    output = capsys.readouterr().out
+    rows = listed_runs(output)
+    expected = {"flownets": 6, "flownetc": 6, "flownet2css_stage2": 4, "flownet2css_stage3": 4,
+                "pwcnet": 6}
+    assert {name: int(row[1]) for name, row in rows.items()} == expected
+    assert all(row[0] == "no" and row[2].endswith(" s") for row in rows.values())
+    assert "all runs" in output and " 26 " in output.split("all runs")[1]
 
 
 def test_an_imported_cache_makes_the_notebook_load_instead_of_training(trained_archive, tmp_path,
@@ -146,3 +173,45 @@ def test_each_notebook_lists_its_runs_and_two_processes_keep_their_cache_entries
     one = planned_paths(module, 1, monkeypatch)
     assert [path.name.split("-tiny-")[0] for path in one] == list(module.RUNS)
     assert planned_paths(module, 2, monkeypatch) == one
+
+
+# ----------------------------------------------------------------- the full preset (issue 23)
+
+TRAINING_SIZES = {"01": ("cnn_settings", "n_train"), "03": ("flow_settings", "n_train"),
+                  "04": ("depth_sizes", "n_train"), "05": ("preset_training", "n_train"),
+                  "06": ("speed_settings", "num_frames"), "07": ("preset_training", "n_train"),
+                  "09": ("detection_settings", "n_train")}
+
+
+@pytest.mark.parametrize("number", sorted(TRAINING_SIZES))
+def test_the_full_preset_trains_on_more_data_than_class(number, monkeypatch):
+    settings_of, field = TRAINING_SIZES[number]
+    make = getattr(experiment(number), settings_of)
+    monkeypatch.setenv("COURSE_PRESET", "class")
+    in_class = make()
+    monkeypatch.setenv("COURSE_PRESET", "full")
+    in_full = make()
+    assert getattr(in_full, field) > getattr(in_class, field)
+
+
+def test_full_renders_its_training_sets_on_the_fly_with_workers(monkeypatch):
+    from course_lib import config
+    monkeypatch.setenv("COURSE_PRESET", "class")
+    assert config.keeps_rendered_data() and config.loader_workers() == 0
+    monkeypatch.setenv("COURSE_PRESET", "full")
+    assert not config.keeps_rendered_data() and 1 <= config.loader_workers() <= 8
+
+
+def test_a_repeated_speed_log_drives_the_same_speeds_one_period_later():
+    import numpy as np
+
+    from course_lib.experiments.speed import KNOTS, repeated_log
+    from course_lib.synthetic.scenes import smooth_speed_log
+    knots = repeated_log(KNOTS, 3, pause=5.0)
+    period, fps = KNOTS[-1][0] + 5.0, 20
+    times = [time for time, _ in knots]
+    assert len(knots) == 3 * len(KNOTS) and all(b > a for a, b in zip(times, times[1:]))
+    log = smooth_speed_log(knots, int(3 * period * fps), fps)
+    once = smooth_speed_log(KNOTS, int(KNOTS[-1][0] * fps), fps)
+    np.testing.assert_allclose(log[: len(once)], once)
+    np.testing.assert_allclose(log[int(period * fps): int(period * fps) + len(once)], once, atol=1e-9)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from course_lib.experiments.stereo import (FINAL_LR_FACTOR, StereoTraining, evaluate_stereo,
-                                           fill_holes, learning_rate_factor)
+from course_lib.experiments.stereo import (FINAL_LR_FACTOR, StereoTraining,
+                                           evaluate_kitti_stereo, evaluate_stereo, fill_holes,
+                                           learning_rate_factor)
 
 
 def naive_fill(disparity, has):
@@ -85,3 +86,32 @@ def test_an_unknown_decay_is_refused():
                               max_displacement=2, epochs=1, warmup=1, decay="linear")
     with pytest.raises(ValueError, match="decay must be 'none' or 'cosine', got 'linear'"):
         learning_rate_factor(5, training, 10)
+
+
+def test_kitti_d1_fills_holes_with_the_background_and_counts_every_ground_truth_pixel():
+    """A 4 x 6 pair with true disparity 10. The first method answers 20 on columns 0-2
+    (outliers: 10 px off, more than 3 px and 5 %) and 10 elsewhere, with column 4 a hole
+    between two 10s; the second answers 20 on column 2 and leaves column 3 a hole between 20
+    and 10, which the devkit fills with the smaller, the background's 10."""
+    def pair():
+        return {"left": torch.rand(3, 4, 6), "right": torch.rand(3, 4, 6),
+                "disparity": torch.full((4, 6), 10.0), "valid": torch.ones(4, 6, dtype=torch.bool)}
+
+    def method(left, right):
+        disparity = torch.full((4, 6), 10.0)
+        disparity[:, :3] = 20.0
+        known = torch.ones(4, 6, dtype=torch.bool)
+        known[:, 4] = False
+        return disparity, known
+
+    def second(left, right):  # 20 left of the hole at column 3, 10 right of it
+        disparity = torch.full((4, 6), 10.0)
+        disparity[:, 2] = 20.0
+        known = torch.ones(4, 6, dtype=torch.bool)
+        known[:, 3] = False
+        return disparity, known
+    first = evaluate_kitti_stereo(method, [pair()])
+    assert first["d1"] == pytest.approx(0.5) and first["epe"] == pytest.approx(5.0)
+    assert first["density"] == pytest.approx(20 / 24)
+    background = evaluate_kitti_stereo(second, [pair()])
+    assert background["d1"] == pytest.approx(4 / 24)  # only column 2 is off; the hole took 10

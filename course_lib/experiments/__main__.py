@@ -4,6 +4,12 @@
     python -m course_lib.experiments 03 --preset full --device cuda
     torchrun --standalone --nproc_per_node=4 -m course_lib.experiments 03 --preset full
     python -m course_lib.experiments --list                  # every notebook's runs, cached?
+    python -m course_lib.experiments --list --preset full    # ... their steps and times
+
+``--list`` trains nothing: for every run it prints whether it is cached, its optimizer steps,
+and its estimated time on this machine and on one GPU, from one optimizer step timed here
+(``course_lib.estimates``; the GPU time is an estimate from the step's operations unless the
+device is a GPU).
 
 Every run lands in the checkpoint cache under ``COURSE_DATA`` exactly where the notebook looks
 for it: the configuration is the notebook's own (``course_lib.experiments.<topic>``), and under
@@ -35,18 +41,28 @@ def main(argv=None) -> int:
         os.environ["COURSE_DEVICE"] = args.device
     # imported after the variables are set: everything below reads them
     from course_lib import config
+    from course_lib.estimates import format_duration
     from course_lib.experiments import NOTEBOOKS, experiment
     from course_lib.train import planning
 
     if args.list:
+        where = "GPU" if config.device().type == "cuda" else "this CPU"
+        print(f"{config.preset()} preset; times estimated from one optimizer step timed on "
+              f"{where} (course_lib.estimates), training only")
         for number in [args.notebook] if args.notebook else NOTEBOOKS:
             module = experiment(number)
             with planning() as plan:
                 module.train_all(progress=False)
-            print(f"notebook {NOTEBOOKS[module_number(number)][0]} ({config.preset()} preset):")
+            print(f"notebook {NOTEBOOKS[module_number(number)][0]}:")
+            print(f"  {'run':<42}{'cached':<8}{'steps':>9}{'this machine':>14}{'one GPU':>10}"
+                  f"  checkpoint")
             for run in plan:
-                state = "cached" if run["cached"] else "not cached"
-                print(f"  {run['name']:<22} {state:<11} {run['path']}")
+                print(f"  {run['name']:<42}{'yes' if run['cached'] else 'no':<8}"
+                      f"{run['steps']:>9}{format_duration(run['seconds']):>14}"
+                      f"{format_duration(run['gpu_seconds']):>10}  {run['path'].name}")
+            total = sum(run["seconds"] for run in plan), sum(run["gpu_seconds"] for run in plan)
+            print(f"  {'all runs':<42}{'':<8}{sum(run['steps'] for run in plan):>9}"
+                  f"{format_duration(total[0]):>14}{format_duration(total[1]):>10}")
         return 0
     if not args.notebook:
         parser.error("name a notebook (e.g. 03) or pass --list")

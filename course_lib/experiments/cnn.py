@@ -47,9 +47,9 @@ class CNNSettings:
 
 def cnn_settings() -> CNNSettings:
     """The settings of the active preset (``COURSE_PRESET``)."""
-    return CNNSettings(n_train=config.choose(tiny=600, class_=4000),
-                       n_test=config.choose(tiny=300, class_=1000),
-                       epochs=config.choose(tiny=6, class_=8))
+    return CNNSettings(n_train=config.choose(tiny=600, class_=4000, full=60000),  # MNIST's sizes
+                       n_test=config.choose(tiny=300, class_=1000, full=10000),
+                       epochs=config.choose(tiny=6, class_=8, full=20))
 
 
 def shape_sets(settings: CNNSettings) -> tuple[list, list, list]:

@@ -49,7 +49,7 @@ from course_lib.models.densenet import densenet121, densenet169
 from course_lib.models.depth import (MIN_DEPTH, DenseDepth, FPNDepth, MultiScaleDepth,
                                      ResNetFCBaseline, UNetDepth)
 from course_lib.models.resnet import resnet18
-from course_lib.train import History, fit, per_process_batch, steps_per_epoch
+from course_lib.train import History, fit, per_process_batch, steps_per_epoch, training_loader
 
 __all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "DEPTH_SAMPLE_KEYS", "RUNS",
            "PreparedSet", "vertically_flipped", "build_model", "predictions", "make_loss_fn",
@@ -80,10 +80,11 @@ class PreparedSet(Dataset):
     ``k``-th access of that index: each epoch sees new random augmentations, and a rerun sees
     the same ones (with ``num_workers=0``, as the course's loaders use). A sample is produced
     only when first asked for: a run reloaded from its checkpoint never renders its training set.
+    ``keep=False`` produces the sample again at every access (a set too large to keep).
     """
 
-    def __init__(self, dataset: Dataset, transform=None, seed: int = 0):
-        self.dataset, self.transform, self.seed = dataset, transform, seed
+    def __init__(self, dataset: Dataset, transform=None, seed: int = 0, keep: bool = True):
+        self.dataset, self.transform, self.seed, self.keep = dataset, transform, seed, keep
         self._samples: dict[int, dict] = {}
         self._accesses: dict[int, int] = {}
 
@@ -92,14 +93,17 @@ class PreparedSet(Dataset):
 
     def __getitem__(self, index: int) -> dict:
         index = sample_index(index, len(self), "PreparedSet")
-        if index not in self._samples:
+        sample = self._samples.get(index)
+        if sample is None:
             sample = self.dataset[index]
             missing = [key for key in DEPTH_SAMPLE_KEYS if key not in sample]
             if missing:
                 raise KeyError(f"{type(self.dataset).__name__} samples lack {missing}; a depth "
                                f"dataset returns {DEPTH_SAMPLE_KEYS}")
-            self._samples[index] = {key: sample[key] for key in DEPTH_SAMPLE_KEYS}
-        sample = dict(self._samples[index])
+            sample = {key: sample[key] for key in DEPTH_SAMPLE_KEYS}
+            if self.keep:
+                self._samples[index] = sample
+        sample = dict(sample)
         if self.transform is None:
             return sample
         access = self._accesses.get(index, 0)
@@ -283,14 +287,16 @@ def depth_data(sizes: DepthSizes, seed: int = 0, nyu_file=None,
                            f"{title} training rooms ({available} in its train split, {n_val} "
                            f"held out for validation)")
     n_test = capped_count(sizes.n_test, len(test_source), f"{title} test rooms (its test split)")
-    train_raw = PreparedSet(Subset(train_source, range(n_train)))
+    keep = config.keeps_rendered_data()  # the full preset's 20,000 rooms are not kept
+    train_raw = PreparedSet(Subset(train_source, range(n_train)), keep=keep)
     val_raw = Subset(train_source, range(available - n_val, available))
     test_raw = PreparedSet(Subset(test_source, range(n_test)))
     normalize = transforms.Normalize()
     return DepthData(source=type(train_source).__name__, train_raw=train_raw, val_raw=val_raw,
                      test_raw=test_raw,
-                     train_set=PreparedSet(train_raw, transforms.depth_paper_recipe(), seed=seed),
-                     plain_train_set=PreparedSet(train_raw, normalize),
+                     train_set=PreparedSet(train_raw, transforms.depth_paper_recipe(), seed=seed,
+                                           keep=keep),
+                     plain_train_set=PreparedSet(train_raw, normalize, keep=keep),
                      val_set=PreparedSet(val_raw, normalize),
                      test_set=PreparedSet(test_raw, normalize))
 
@@ -322,10 +328,10 @@ def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset
     if isinstance(train_set, PreparedSet):
         train_set.restart()
     generator = torch.Generator().manual_seed(settings.seed)
-    train_loader = DataLoader(train_set, batch_size=batch,
-                              shuffle=True, drop_last=True, generator=generator)
+    drop_last = len(train_set) > settings.batch_size  # a real split may hold less than a batch
+    train_loader = training_loader(train_set, batch, drop_last=drop_last, generator=generator)
     val_loader = DataLoader(val_set, batch_size=settings.batch_size)
-    steps = settings.epochs * steps_per_epoch(len(train_set), settings.batch_size, drop_last=True)
+    steps = settings.epochs * steps_per_epoch(len(train_set), settings.batch_size, drop_last)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * step / steps)))
     fit_options.setdefault("progress", False)

@@ -30,7 +30,7 @@ from course_lib.detection.anchors import grid_anchors
 from course_lib.detection.boxes import box_iou
 from course_lib.detection.evaluation import coco_average_precision, mean_average_precision
 from course_lib.models.detection import RCNN, FastRCNN, FasterRCNN, default_windows
-from course_lib.train import History, fit, per_process_batch, steps_per_epoch
+from course_lib.train import History, fit, per_process_batch, steps_per_epoch, training_loader
 
 __all__ = ["DETECTORS", "RUNS", "DetectionSettings", "detection_settings", "detection_sets",
            "build_detector", "targets_of", "detection_loss", "train_detector", "train_named",
@@ -42,6 +42,9 @@ DETECTORS = {"R-CNN": "rcnn", "Fast R-CNN": "fast", "Faster R-CNN": "faster"}
 
 RUNS = tuple(f"det09-{key}" for key in DETECTORS.values())
 """Checkpoint names of the notebook's runs, in training order."""
+VOC2007 = (5011, 4952)
+"""PASCAL VOC 2007's trainval and test images, on which the R-CNN family was first compared:
+the full preset's set sizes."""
 
 
 @dataclass(frozen=True)
@@ -67,12 +70,14 @@ class DetectionSettings:
 def detection_settings() -> DetectionSettings:
     """The settings of the active preset (``COURSE_PRESET``)."""
     return DetectionSettings(
-        image_size=config.choose(tiny=64, class_=128),
-        n_train=config.choose(tiny=16, class_=1200), n_val=config.choose(tiny=4, class_=48),
-        n_test=config.choose(tiny=4, class_=120),
+        image_size=config.choose(tiny=64, class_=128, full=256),
+        n_train=config.choose(tiny=16, class_=1200, full=VOC2007[0]),
+        n_val=config.choose(tiny=4, class_=48, full=200),
+        n_test=config.choose(tiny=4, class_=120, full=VOC2007[1]),
         epochs=config.choose(tiny=dict(rcnn=1, fast=1, faster=1),
-                             class_=dict(rcnn=3, fast=3, faster=6)),
-        rcnn_crop=config.choose(tiny=16, class_=32))
+                             class_=dict(rcnn=3, fast=3, faster=6),
+                             full=dict(rcnn=10, fast=10, faster=20)),
+        rcnn_crop=config.choose(tiny=16, class_=32, full=64))
 
 
 def detection_sets(settings: DetectionSettings) -> tuple[DetectionShapes, ...]:
@@ -120,9 +125,8 @@ def train_detector(name: str, model: torch.nn.Module, train_set, val_set, epochs
     ``epochs * ceil(len(train_set) / batch_size)`` steps that every process takes.
     """
     generator = torch.Generator().manual_seed(seed)
-    train_loader = DataLoader(train_set, batch_size=per_process_batch(batch_size, processes),
-                              shuffle=True,
-                              collate_fn=detection_collate, generator=generator)
+    train_loader = training_loader(train_set, per_process_batch(batch_size, processes),
+                                   collate_fn=detection_collate, generator=generator)
     val_loader = DataLoader(val_set, batch_size=batch_size, collate_fn=detection_collate)
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     total_steps = epochs * steps_per_epoch(len(train_set), batch_size)

@@ -31,16 +31,20 @@ from course_lib.losses.flow import multiscale_epe
 from course_lib.metrics.flow import epe
 from course_lib.models.flownet import FlowNet2CSS, FlowNetC, FlowNetS
 from course_lib.models.pwcnet import PWCNet
-from course_lib.train import History, fit, per_process_batch
+from course_lib.train import History, fit, per_process_batch, training_loader
 
-__all__ = ["FlowData", "FlowSettings", "HARD_FLOW", "RUNS", "build_flownet", "flow_data", "flow_loss",
-           "flow_settings", "linear_warmup", "stacked_on", "train_all", "train_flownet"]
+__all__ = ["FlowData", "FlowSettings", "HARD_FLOW", "CHAIRS_SPLIT", "RUNS", "build_flownet",
+           "flow_data", "flow_loss", "flow_settings", "flow_table", "linear_warmup", "stacked_on",
+           "train_all", "train_flownet"]
 
 RUNS = ("flownets", "flownetc", "flownet2css_stage2", "flownet2css_stage3", "pwcnet")
 """Checkpoint names of the notebook's runs, in training order."""
 # Real-camera nuisances of the hard pairs (FlyingShapes options, pixels only): frame 2 20 %
 # brighter (the exposure changed) and sensor noise of 3 % of the range on both frames.
 HARD_FLOW = {"brightness_change": 0.2, "noise_std": 0.03}
+CHAIRS_SPLIT = (22232, 640)
+"""Flying Chairs' training and test pairs (Dosovitskiy et al. 2015, 512 x 384): the full preset
+renders as many FlyingShapes pairs at that size, with the FlowNets at their published width."""
 
 
 @dataclass(frozen=True)
@@ -67,15 +71,15 @@ class FlowSettings:
 
 def flow_settings() -> FlowSettings:
     """The settings of the active preset (``COURSE_PRESET``)."""
-    return FlowSettings(size=config.choose(tiny=(64, 64), class_=(128, 128)),
-                        n_train=config.choose(tiny=48, class_=1600),
-                        n_val=config.choose(tiny=16, class_=100),
-                        n_test=config.choose(tiny=16, class_=100),
-                        width=config.choose(tiny=0.125, class_=0.25),
-                        displacement=config.choose(tiny=2, class_=4),
-                        epochs=config.choose(tiny=3, class_=6),
-                        stage_epochs=config.choose(tiny=2, class_=3),
-                        warmup=config.choose(tiny=4, class_=200))
+    return FlowSettings(size=config.choose(tiny=(64, 64), class_=(128, 128), full=(384, 512)),
+                        n_train=config.choose(tiny=48, class_=1600, full=CHAIRS_SPLIT[0]),
+                        n_val=config.choose(tiny=16, class_=100, full=CHAIRS_SPLIT[1]),
+                        n_test=config.choose(tiny=16, class_=100, full=CHAIRS_SPLIT[1]),
+                        width=config.choose(tiny=0.125, class_=0.25, full=1.0),
+                        displacement=config.choose(tiny=2, class_=4, full=10),
+                        epochs=config.choose(tiny=3, class_=6, full=60),
+                        stage_epochs=config.choose(tiny=2, class_=3, full=30),
+                        warmup=config.choose(tiny=4, class_=200, full=2000))
 
 
 @dataclass
@@ -91,17 +95,19 @@ class FlowData:
     val_loader: DataLoader
 
 
-def _render(count: int, seed: int, size, hard_fraction: float = 0.0) -> list[dict]:
+def _render(count: int, seed: int, size, hard_fraction: float = 0.0, keep: bool = True):
     """Scenes ``0 ... count - 1`` of ``seed``; the scenes of ``spread_share(count, hard_fraction)``
     (every second one for a half) are seen with :data:`HARD_FLOW`. The nuisances change the
-    pixels only, so a hard scene has the same flow as its clean version."""
+    pixels only, so a hard scene has the same flow as its clean version. ``keep``: rendered
+    now into a list, else a dataset that renders each pair when asked (the full preset)."""
     clean = FlyingShapes(count, size=size, seed=seed)
     hard = FlyingShapes(count, size=size, seed=seed, **HARD_FLOW)
-    return list(HardShare(clean, hard, hard_fraction))
+    scenes = HardShare(clean, hard, hard_fraction)
+    return list(scenes) if keep else scenes
 
 
 def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:
-    """Render the sets once (seeds 1, 2, 3; ``settings.hard_fraction`` of the training and
+    """Render the sets once (the training set on the fly in the full preset; seeds 1, 2, 3; ``settings.hard_fraction`` of the training and
     validation pairs hard, the test set clean and hard) and build the loaders.
 
     ``processes``: under torchrun the per-process batch is the global batch / ``processes``
@@ -109,12 +115,13 @@ def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:
     """
     batch = per_process_batch(settings.batch_size, processes)  # checked before rendering
     train_seed, val_seed, test_seed = settings.seeds
-    train_set = _render(settings.n_train, train_seed, settings.size, settings.hard_fraction)
+    train_set = _render(settings.n_train, train_seed, settings.size, settings.hard_fraction,
+                        keep=config.keeps_rendered_data())
     val_set = _render(settings.n_val, val_seed, settings.size, settings.hard_fraction)
     test_set = _render(settings.n_test, test_seed, settings.size)
     test_hard_set = _render(settings.n_test, test_seed, settings.size, hard_fraction=1.0)
     return FlowData(train_set, val_set, test_set, test_hard_set,
-                    DataLoader(train_set, batch_size=batch, shuffle=True),
+                    training_loader(train_set, batch),
                     DataLoader(val_set, batch_size=settings.val_batch_size))
 
 
@@ -207,3 +214,17 @@ def train_all(settings: FlowSettings | None = None, data: FlowData | None = None
     models["PWCNet"] = build_flownet("PWCNet", settings)
     train_flownet(models["PWCNet"], "pwcnet", settings.epochs, data, settings, **fit_options)
     return models
+
+
+def flow_table(results: dict[str, dict[str, dict]], title: str) -> str:
+    """``{dataset: {method: evaluate_flow(...)}}`` as a text table: one row per method, EPE (px)
+    and Fl (%) for each dataset."""
+    datasets = list(results)
+    methods = list(dict.fromkeys(name for rows in results.values() for name in rows))
+    header = "".join(f"{name + ' EPE':>18}{'Fl %':>7}" for name in datasets)
+    lines = [title, f"{'method':<20}{header}"]
+    for method in methods:
+        cells = "".join(f"{results[d][method]['epe']:>18.2f}{100 * results[d][method]['fl']:>7.1f}"
+                        if method in results[d] else f"{'':>25}" for d in datasets)
+        lines.append(f"{method:<20}{cells}")
+    return "\n".join(lines)

@@ -45,7 +45,8 @@ from course_lib import config
 from course_lib.classical import dis, sgbm
 from course_lib.datasets.procedural import HardShare
 from course_lib.datasets.scenes3d import SceneFlowScenes
-from course_lib.experiments.stereo import HARD_CAMERA, StereoTraining, train_stereo_net
+from course_lib.experiments.stereo import (FLYINGTHINGS_TRAIN, HARD_CAMERA, StereoTraining,
+                                          train_stereo_net)
 from course_lib.geometry import backward_warp, pixel_grid
 from course_lib.losses.flow import multiscale_epe, robust_epe
 from course_lib.metrics.flow import epe
@@ -55,7 +56,7 @@ from course_lib.models.pwcnet import PWCNet
 from course_lib.models.sceneflow import (SceneFlowNet, SceneFlowRefinement, apply_correction,
                                          refinement_inputs)
 from course_lib.train import (EarlyStopping, History, fit, per_process_batch,
-                              steps_per_epoch)
+                              steps_per_epoch, training_loader)
 
 __all__ = ["RUNS", "FLOW_ARCHITECTURES", "HARD_CAMERAS", "SCENE_FLOW_KEYS", "SceneFlowTraining",
            "preset_training", "first_generation", "RenderedSceneFlow", "sceneflow_split",
@@ -129,24 +130,27 @@ class SceneFlowTraining:
 
 def preset_training() -> SceneFlowTraining:
     """The training of the active preset (tiny: seconds; class: about 12 minutes on one thread,
-    most of it the 3,000 steps of PWCNet)."""
-    return SceneFlowTraining(size=config.choose(tiny=(64, 64), class_=(96, 128)),
-                             train_crop=config.choose(tiny=(64, 64), class_=(64, 128)),
-                             n_train=config.choose(tiny=16, class_=1000),
-                             n_val=config.choose(tiny=4, class_=48),
-                             n_test=config.choose(tiny=4, class_=100),
+    most of it the 3,000 steps of PWCNet; full: KITTI's aspect at 192 x 640, 2,000 scenes, a
+    FlyingThings3D-sized set of stereo pairs for the disparity stage, 160 px of disparity)."""
+    return SceneFlowTraining(size=config.choose(tiny=(64, 64), class_=(96, 128), full=(192, 640)),
+                             train_crop=config.choose(tiny=(64, 64), class_=(64, 128),
+                                                      full=(128, 640)),
+                             n_train=config.choose(tiny=16, class_=1000, full=2000),
+                             n_val=config.choose(tiny=4, class_=48, full=100),
+                             n_test=config.choose(tiny=4, class_=100, full=200),
                              flow_architecture="PWCNet",
-                             flow_width=config.choose(tiny=0.125, class_=0.25),
-                             max_displacement=config.choose(tiny=2, class_=4),
-                             flow_epochs=config.choose(tiny=2, class_=24),
-                             refine_channels=config.choose(tiny=4, class_=16),
-                             refine_epochs=config.choose(tiny=2, class_=8),
-                             crop=config.choose(tiny=(32, 64), class_=(64, 96)),
-                             disparity_pairs=config.choose(tiny=16, class_=1600),
-                             disparity_epochs=config.choose(tiny=2, class_=6),
-                             disparity_width=config.choose(tiny=0.125, class_=0.25),
-                             disparity_displacement=config.choose(tiny=4, class_=8),
-                             warmup=config.choose(tiny=4, class_=100))
+                             flow_width=config.choose(tiny=0.125, class_=0.25, full=1.0),
+                             max_displacement=config.choose(tiny=2, class_=4, full=10),
+                             flow_epochs=config.choose(tiny=2, class_=24, full=60),
+                             refine_channels=config.choose(tiny=4, class_=16, full=32),
+                             refine_epochs=config.choose(tiny=2, class_=8, full=20),
+                             crop=config.choose(tiny=(32, 64), class_=(64, 96), full=(128, 256)),
+                             disparity_pairs=config.choose(tiny=16, class_=1600,
+                                                           full=FLYINGTHINGS_TRAIN),
+                             disparity_epochs=config.choose(tiny=2, class_=6, full=20),
+                             disparity_width=config.choose(tiny=0.125, class_=0.25, full=1.0),
+                             disparity_displacement=config.choose(tiny=4, class_=8, full=40),
+                             warmup=config.choose(tiny=4, class_=100, full=2000))
 
 
 def first_generation(training: SceneFlowTraining) -> SceneFlowTraining:
@@ -157,10 +161,11 @@ def first_generation(training: SceneFlowTraining) -> SceneFlowTraining:
 
 class RenderedSceneFlow(Dataset):
     """SceneFlowScenes samples rendered when first asked for and then kept (the scene-flow
-    keys and ``camera``). A run reloaded from its checkpoint never renders its training set."""
+    keys and ``camera``). A run reloaded from its checkpoint never renders its training set.
+    ``keep=False`` renders a sample again at every access (a training set too large to keep)."""
 
-    def __init__(self, dataset: SceneFlowScenes):
-        self.dataset, self._samples = dataset, {}
+    def __init__(self, dataset: SceneFlowScenes, keep: bool = True):
+        self.dataset, self.keep, self._samples = dataset, keep, {}
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -168,11 +173,13 @@ class RenderedSceneFlow(Dataset):
     def __getitem__(self, index: int) -> dict:
         if not 0 <= index < len(self):
             raise IndexError(f"the split has {len(self)} samples, asked for {index}")
-        if index not in self._samples:
-            sample = self.dataset[index]
-            self._samples[index] = {**{key: sample[key] for key in SCENE_FLOW_KEYS},
-                                    "camera": sample["camera"]}
-        return self._samples[index]
+        if index in self._samples:
+            return self._samples[index]
+        sample = self.dataset[index]
+        sample = {**{key: sample[key] for key in SCENE_FLOW_KEYS}, "camera": sample["camera"]}
+        if self.keep:
+            self._samples[index] = sample
+        return sample
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))
@@ -184,7 +191,8 @@ def sceneflow_split(training: SceneFlowTraining, split: str) -> RenderedSceneFlo
     scenes (different seeds), except that ``"test_hard"`` is the test scenes seen through
     :data:`HARD_CAMERAS`. In ``"train"`` and ``"val"`` a share ``training.hard_fraction`` of the
     scenes is hard (:class:`~course_lib.datasets.procedural.HardShare`: every second one for a
-    half). Each sample is rendered once, when first used."""
+    half). Each sample is rendered once, when first used (the full preset's training set at
+    every use: :func:`course_lib.config.keeps_rendered_data`)."""
     splits = ("train", "val", "test", "test_hard")
     if split not in splits:
         raise ValueError(f"split must be one of {splits}, got {split!r}")
@@ -195,7 +203,8 @@ def sceneflow_split(training: SceneFlowTraining, split: str) -> RenderedSceneFlo
     if split == "test":
         return RenderedSceneFlow(scenes())
     share = 1.0 if split == "test_hard" else training.hard_fraction
-    return RenderedSceneFlow(HardShare(scenes(), scenes(**HARD_CAMERAS), share))
+    keep = split != "train" or config.keeps_rendered_data()
+    return RenderedSceneFlow(HardShare(scenes(), scenes(**HARD_CAMERAS), share), keep)
 
 
 def disparity_training(training: SceneFlowTraining) -> StereoTraining:
@@ -284,12 +293,6 @@ def build_flow_net(training: SceneFlowTraining) -> TwoFrameFlowNet:
                      f"got {training.flow_architecture!r}")
 
 
-def _train_loader(dataset, training: SceneFlowTraining, processes: int) -> DataLoader:
-    """The shuffled training loader with each process's share of the global batch."""
-    return DataLoader(dataset, batch_size=per_process_batch(training.batch_size, processes),
-                      shuffle=True)
-
-
 def train_flow_net(training: SceneFlowTraining | None = None, *, processes: int = 1,
                    **fit_options) -> tuple[TwoFrameFlowNet, History]:
     """Stage 2: the flow network on SceneFlowScenes' left frames (checkpoint
@@ -298,7 +301,7 @@ def train_flow_net(training: SceneFlowTraining | None = None, *, processes: int 
     go to :func:`fit`."""
     training = training or preset_training()
     train_set, val_set = sceneflow_split(training, "train"), sceneflow_split(training, "val")
-    train_loader = _train_loader(train_set, training, processes)
+    train_loader = training_loader(train_set, per_process_batch(training.batch_size, processes))
     config.seed_everything(training.seed)
     model = build_flow_net(training)
     optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
@@ -396,7 +399,9 @@ def train_refinement(model: SceneFlowNet, training: SceneFlowTraining | None = N
     training = training or preset_training()
     train_set = RefinementCrops(model, sceneflow_split(training, "train"), training.crop)
     val_set = RefinementCrops(model, sceneflow_split(training, "val"), None)
-    train_loader = _train_loader(train_set, training, processes)
+    # no worker processes: the crops run the frozen nets, which may live on a GPU
+    train_loader = DataLoader(train_set, batch_size=per_process_batch(training.batch_size, processes),
+                              shuffle=True)
     config.seed_everything(training.seed)
     refinement = SceneFlowRefinement(training.refine_channels)
     optimizer = torch.optim.Adam(refinement.parameters(), lr=training.lr)

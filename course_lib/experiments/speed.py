@@ -258,20 +258,33 @@ def _knots_key(knots) -> str:
     return "-".join(f"{time:g}:{speed:g}" for time, speed in knots)
 
 
+def repeated_log(knots, times: int, pause: float = 5.0) -> tuple:
+    """The speed log ``knots`` driven ``times`` times in a row, ``pause`` seconds of cosine
+    ramp between the end of one and the start of the next."""
+    period = knots[-1][0] + pause
+    return tuple((time + k * period, speed) for k in range(times) for time, speed in knots)
+
+
 def speed_settings() -> SpeedSettings:
-    """The settings of the active preset (``COURSE_PRESET``)."""
-    return SpeedSettings(num_frames=config.choose(tiny=41, class_=801),
-                         knots=config.choose(tiny=((0, 8), (1, 16), (2, 10)), class_=KNOTS),
+    """The settings of the active preset (``COURSE_PRESET``). The epochs are the speed paper's
+    scale in every preset but tiny (its NVIDIA net stopped early after 8-10 epochs, its FlowNetS
+    after 13-14); the full preset drives three times as long (120 s, the speed log three times)
+    with wider flow nets (the paper's video has 20,400 frames; every frame of the three roads is
+    rendered, with its Farneback and DIS flow, before training starts)."""
+    return SpeedSettings(num_frames=config.choose(tiny=41, class_=801, full=2401),
+                         knots=config.choose(tiny=((0, 8), (1, 16), (2, 10)), class_=KNOTS,
+                                             full=repeated_log(KNOTS, 3)),
                          helper_knots=config.choose(tiny=((0, 14), (1, 6), (2, 18)),
-                                                    class_=HELPER_KNOTS),
-                         num_blocks=config.choose(tiny=2, class_=5),
+                                                    class_=HELPER_KNOTS,
+                                                    full=repeated_log(HELPER_KNOTS, 3)),
+                         num_blocks=config.choose(tiny=2, class_=5, full=15),
                          gap=config.choose(tiny=3, class_=20),
                          epochs=config.choose(tiny=1, class_=16),
                          depth_epochs=config.choose(tiny=1, class_=10),
                          flow_epochs=config.choose(tiny=1, class_=24),
                          nvidia_epochs=config.choose(tiny=1, class_=15),
                          css_epochs=config.choose(tiny=1, class_=5),
-                         width=config.choose(tiny=0.0625, class_=0.125))
+                         width=config.choose(tiny=0.0625, class_=0.125, full=0.5))
 
 
 ROADS = ("measured", "helper", "new")

@@ -47,17 +47,19 @@ from course_lib.losses.disparity import (CASCADE_WEIGHTS, FINAL_WEIGHTS, LOSS_WE
                                          cascade_disparity_loss, multiscale_disparity_l1,
                                          scheduled_weights)
 from course_lib.metrics.flow import epe
+from course_lib.metrics.sceneflow import interpolate_background
 from course_lib.metrics.stereo import bad_pixel_rate, density
 from course_lib.models.costvolume import CostVolumeStereo
 from course_lib.models.dispnet import DispNetC, DispNetS, StereoNet
-from course_lib.train import (EarlyStopping, History, fit, per_process_batch,
+from course_lib.train import (EarlyStopping, History, fit, per_process_batch, training_loader,
                               steps_per_epoch)
 
 __all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "STEREO_KEYS", "HARD_CAMERA", "StereoMethod",
            "StereoTraining", "preset_training", "RenderedStereo", "stereo_split", "build_model",
            "learning_rate_factor", "disparity_epe", "ScheduledDisparityLoss", "CascadeLoss",
            "train_stereo_net", "train_all",
-           "classical_methods", "dense_method", "fill_holes", "evaluate_stereo", "results_table"]
+           "classical_methods", "dense_method", "fill_holes", "evaluate_stereo", "results_table",
+           "evaluate_kitti_stereo", "kitti_stereo_table"]
 
 MODELS = ("DispNetS", "DispNetC", "CostVolumeStereo")
 RUNS = tuple(name.lower() for name in MODELS)  # the checkpoints notebook 05 trains, in order
@@ -67,6 +69,7 @@ RUNS = tuple(name.lower() for name in MODELS)  # the checkpoints notebook 05 tra
 # goes from 0.48 to 3.38 px dense EPE and SGBM from 0.90 to 2.19 px.
 HARD_CAMERA = {"brightness_change": 0.2, "noise_std": 0.03, "blur_sigma": 1.0, "textureless": 0.25}
 STEREO_KEYS = ("left", "right", "disparity", "valid")
+FLYINGTHINGS_TRAIN = 21818  # FlyingThings3D's training stereo pairs (Mayer et al. 2016)
 FINAL_LR_FACTOR = 0.02  # the cosine decay ends at lr / 50
 StereoMethod = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
@@ -105,33 +108,40 @@ def preset_training() -> StereoTraining:
     cosine decay, about 4 CPU minutes per DispNet and 10 for CostVolumeStereo, on pairs half
     clean, half hard).
     ``max_displacement = 8`` covers ``4 D = 32`` px, above the largest disparity of the
-    128 x 192 StereoScenes (27 px: objects at 1.5 m, ``f = 137`` px, ``B = 0.3`` m)."""
-    return StereoTraining(size=config.choose(tiny=(64, 128), class_=(128, 192)),
-                          n_train=config.choose(tiny=32, class_=1200),
-                          n_val=config.choose(tiny=8, class_=64),
-                          n_test=config.choose(tiny=8, class_=100),
-                          width=config.choose(tiny=0.125, class_=0.25),
-                          max_displacement=config.choose(tiny=4, class_=8),
-                          epochs=config.choose(tiny=2, class_=10),
-                          warmup=config.choose(tiny=4, class_=200),
+    128 x 192 StereoScenes (27 px: objects at 1.5 m, ``f = 137`` px, ``B = 0.3`` m). The full
+    preset renders a FlyingThings3D-sized set (:data:`FLYINGTHINGS_TRAIN` pairs) at DispNet's
+    training crop of 384 x 768, where ``f`` is four times larger (disparities up to 110 px,
+    ``4 D = 128``), with the nets at their published width."""
+    return StereoTraining(size=config.choose(tiny=(64, 128), class_=(128, 192), full=(384, 768)),
+                          n_train=config.choose(tiny=32, class_=1200, full=FLYINGTHINGS_TRAIN),
+                          n_val=config.choose(tiny=8, class_=64, full=500),
+                          n_test=config.choose(tiny=8, class_=100, full=500),
+                          width=config.choose(tiny=0.125, class_=0.25, full=1.0),
+                          max_displacement=config.choose(tiny=4, class_=8, full=32),
+                          epochs=config.choose(tiny=2, class_=10, full=30),
+                          warmup=config.choose(tiny=4, class_=200, full=2000),
                           decay="cosine", hard_fraction=0.5)
 
 
 class RenderedStereo(Dataset):
     """StereoScenes pairs rendered when first asked for and then kept (``left, right,
-    disparity, valid`` only). A run reloaded from its checkpoint never renders its training set."""
+    disparity, valid`` only). A run reloaded from its checkpoint never renders its training set.
+    ``keep=False`` renders a pair again at every access (a training set too large to keep)."""
 
-    def __init__(self, dataset: Dataset):
-        self.dataset, self._samples = dataset, {}
+    def __init__(self, dataset: Dataset, keep: bool = True):
+        self.dataset, self.keep, self._samples = dataset, keep, {}
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def __getitem__(self, index: int) -> dict:
-        if index not in self._samples:
-            sample = self.dataset[index]
-            self._samples[index] = {key: sample[key] for key in STEREO_KEYS}
-        return self._samples[index]
+        if index in self._samples:
+            return self._samples[index]
+        sample = self.dataset[index]
+        sample = {key: sample[key] for key in STEREO_KEYS}
+        if self.keep:
+            self._samples[index] = sample
+        return sample
 
 
 @functools.lru_cache(maxsize=8)
@@ -151,11 +161,13 @@ def stereo_split(training: StereoTraining, split: str) -> RenderedStereo:
     scenes = functools.partial(StereoScenes, count, size=training.size, seed=training.seeds[index])
     if split == "test_hard":
         return RenderedStereo(scenes(**HARD_CAMERA))
+    keep = split != "train" or config.keeps_rendered_data()
     if split == "test" or training.hard_fraction == 0:
-        return RenderedStereo(scenes())
+        return RenderedStereo(scenes(), keep)
     hard = spread_share(count, training.hard_fraction)
     clean = sorted(set(range(count)) - set(hard))
-    return RenderedStereo(ConcatDataset([Subset(scenes(), clean), Subset(scenes(**HARD_CAMERA), hard)]))
+    return RenderedStereo(ConcatDataset([Subset(scenes(), clean), Subset(scenes(**HARD_CAMERA), hard)]),
+                          keep)
 
 
 def build_model(name: str, training: StereoTraining) -> StereoNet | CostVolumeStereo:
@@ -244,7 +256,7 @@ def train_stereo_net(name: str, training: StereoTraining | None = None, *, progr
     training = training or preset_training()
     batch = per_process_batch(training.batch_size, processes)  # checked before rendering
     train_set, val_set = stereo_split(training, "train"), stereo_split(training, "val")
-    train_loader = DataLoader(train_set, batch_size=batch, shuffle=True)
+    train_loader = training_loader(train_set, batch)
     val_loader = DataLoader(val_set, batch_size=training.batch_size)
     config.seed_everything(training.seed)
     model = build_model(name, training)
@@ -361,5 +373,43 @@ def results_table(results: dict[str, dict[str, float]], title: str) -> str:
     for name, row in results.items():
         lines.append(f"{name:<18}{row['epe']:>7.2f}{row['bad']:>8.3f}{row['density']:>9.3f}"
                      f"{row['bad_holes']:>13.3f}{row['epe_dense']:>11.2f}{row['bad_dense']:>13.3f}"
+                     f"{row['seconds']:>9.3f}")
+    return "\n".join(lines)
+
+
+def evaluate_kitti_stereo(method: StereoMethod, samples) -> dict[str, float]:
+    """KITTI 2015's D1 of ``method`` by its devkit's rule, pooled over every pixel with ground
+    truth of all ``samples`` (which may differ in size).
+
+    The holes of a sparse method are first filled as the devkit does
+    (:func:`course_lib.metrics.sceneflow.interpolate_background`); then a pixel is an outlier
+    when :math:`|\\hat d - d| > 3` px and :math:`> 0.05\\, d`. Returns ``d1`` (a fraction),
+    ``epe`` (px, after filling), ``density`` (the share of the ground-truth pixels the method
+    estimated itself) and ``seconds`` per pair.
+    """
+    outliers = errors = estimated = pixels = seconds = 0.0
+    for sample in samples:
+        start = time.perf_counter()
+        disparity, has_estimate = method(sample["left"], sample["right"])
+        seconds += time.perf_counter() - start
+        filled = interpolate_background(disparity.cpu().float()[None, None],
+                                        has_estimate.cpu()[None])[0, 0]
+        truth, valid = sample["disparity"], sample["valid"]
+        error = (filled - truth).abs()
+        outliers += float(((error > 3.0) & (error > 0.05 * truth) & valid).sum())
+        errors += float((error * valid).sum())
+        estimated += float((has_estimate.cpu() & valid).sum())
+        pixels += float(valid.sum())
+    if pixels == 0:
+        raise ValueError("no sample has a pixel with ground truth")
+    return {"d1": outliers / pixels, "epe": errors / pixels, "density": estimated / pixels,
+            "seconds": seconds / len(samples)}
+
+
+def kitti_stereo_table(results: dict[str, dict[str, float]], title: str) -> str:
+    """The rows of :func:`evaluate_kitti_stereo` as a text table, one method per row."""
+    lines = [title, f"{'method':<26}{'D1-all %':>9}{'EPE':>7}{'density':>9}{'s/pair':>9}"]
+    for name, row in results.items():
+        lines.append(f"{name:<26}{100 * row['d1']:>9.2f}{row['epe']:>7.2f}{row['density']:>9.3f}"
                      f"{row['seconds']:>9.3f}")
     return "\n".join(lines)

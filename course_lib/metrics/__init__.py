@@ -12,7 +12,8 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "depth": ["depth_metrics", "median_scale", "eigen_crop_mask", "METRIC_NAMES",
               "LOWER_IS_BETTER"],
     "classification": ["accuracy", "confusion_matrix", "predict_classes"],
-    "evaluation": ["evaluate_flow", "predict_flow", "evaluate_depth", "predict_depth"],
+    "evaluation": ["evaluate_flow", "predict_flow", "evaluate_depth", "predict_depth",
+                   "at_lower_resolution"],
     "stereo": ["bad_pixel_rate", "density"],
     "sceneflow": ["interpolate_background", "kitti_rates", "kitti_sceneflow_counts", "kitti_sceneflow_errors"],
 })

@@ -26,12 +26,14 @@ import time
 from typing import Callable
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from course_lib.metrics.depth import depth_metrics
 from course_lib.metrics.flow import endpoint_error
 
-__all__ = ["evaluate_flow", "predict_flow", "predict_depth", "evaluate_depth"]
+__all__ = ["evaluate_flow", "predict_flow", "predict_depth", "evaluate_depth",
+           "at_lower_resolution"]
 
 AVERAGES = ("pixel", "image")
 
@@ -105,7 +107,8 @@ def evaluate_flow(model_or_fn: nn.Module | Callable, dataset, *, mask: str = "va
         dataset: flow samples with ``image_keys``, ``flow`` and ``mask``.
         mask: the bool ``(H, W)`` key of the pixels that count (``"valid"``, ``"occlusion"``, ...).
         average: ``"pixel"`` (pool the valid pixels of all samples) or ``"image"``.
-        batch_size: samples per forward pass of a network.
+        batch_size: samples per forward pass of a network (1 for samples that differ in
+            size, as KITTI's do: the sums are pooled batch by batch).
         image_keys: the two frames, e.g. ``("left1", "left2")`` for scene-flow samples.
         abs_thresh, rel_thresh: the outlier thresholds (pixels, fraction of ``||w||``).
 
@@ -115,26 +118,74 @@ def evaluate_flow(model_or_fn: nn.Module | Callable, dataset, *, mask: str = "va
     """
     if average not in AVERAGES:
         raise ValueError(f"evaluate_flow expects average in {AVERAGES}, got {average!r}")
-    flows, labels, seconds = predict_flow(model_or_fn, dataset, batch_size=batch_size,
-                                          image_keys=image_keys, extra_keys=("flow", mask))
-    truth, valid = labels["flow"].float(), labels[mask]
-    if flows.shape != truth.shape:
-        raise ValueError(f"the estimates have shape {tuple(flows.shape[1:])}, the ground truth "
-                         f"{tuple(truth.shape[1:])}: a flow estimator returns (2, H, W)")
-    error = endpoint_error(flows, truth, kind="flow")
-    outlier = (error > abs_thresh) & (error > rel_thresh * truth.norm(dim=1))
-    counts = valid.sum(dim=(1, 2))
+    _check_dataset(dataset, "evaluate_flow")
+    if isinstance(model_or_fn, nn.Module):
+        model_or_fn.eval()
+    errors, outliers, counts, seconds = [], [], [], 0.0  # per image: sums over its valid pixels
+    for batch in _batches(dataset, tuple(image_keys) + ("flow", mask), batch_size):
+        start = time.perf_counter()
+        flows = _run(model_or_fn, [batch[key] for key in image_keys]).float()
+        seconds += time.perf_counter() - start
+        truth, valid = batch["flow"].float(), batch[mask]
+        if flows.shape != truth.shape:
+            raise ValueError(f"the estimates have shape {tuple(flows.shape[1:])}, the ground "
+                             f"truth {tuple(truth.shape[1:])}: a flow estimator returns (2, H, W)")
+        error = endpoint_error(flows, truth, kind="flow")
+        outlier = (error > abs_thresh) & (error > rel_thresh * truth.norm(dim=1))
+        errors.append((error * valid).sum(dim=(1, 2)).double())
+        outliers.append((outlier & valid).sum(dim=(1, 2)).double())
+        counts.append(valid.sum(dim=(1, 2)).double())
+    errors, outliers, counts = torch.cat(errors), torch.cat(outliers), torch.cat(counts)
     if counts.sum() == 0:
         raise ValueError(f"no sample has a pixel where {mask!r} is True")
     if average == "pixel":
-        scores = {"epe": error[valid].mean(), "fl": outlier[valid].float().mean()}
+        epe_value, fl_value = errors.sum() / counts.sum(), outliers.sum() / counts.sum()
     else:
         keep = counts > 0
-        per_image = {"epe": (error * valid).sum(dim=(1, 2)),
-                     "fl": (outlier & valid).sum(dim=(1, 2)).float()}
-        scores = {name: (total[keep] / counts[keep]).mean() for name, total in per_image.items()}
-    return {"epe": float(scores["epe"]), "fl": float(scores["fl"]), "samples": len(dataset),
+        epe_value = (errors[keep] / counts[keep]).mean()
+        fl_value = (outliers[keep] / counts[keep]).mean()
+    return {"epe": float(epe_value), "fl": float(fl_value), "samples": len(dataset),
             "seconds_per_sample": seconds / len(dataset)}
+
+
+def at_lower_resolution(estimator: nn.Module | Callable, factor: int) -> Callable:
+    """``estimator`` run on views shrunk ``factor`` times, its answer brought back:
+
+    .. math:: \\hat w(x) = s \\, \\mathrm{up}_s\\big(\\hat w_{1/s}\\big)(x)
+
+    Each view is averaged over ``s x s`` blocks (``avg_pool2d``, a last partial block dropped),
+    the estimate is upsampled bilinearly to the full size and multiplied by ``s`` (a motion or
+    a disparity of ``d`` pixels is ``d / s`` pixels at ``1/s`` of the size). A network trained
+    on small motions then sees a large one in the range it learned.
+
+    Works for a flow estimator (``-> (2, H, W)``) and a stereo method
+    (``-> (disparity (H, W), has_estimate (H, W))``, the mask brought back by nearest
+    neighbours); a network is run in eval mode on a batch of one. The result is a plain
+    function of unbatched views, as :func:`evaluate_flow` and the stereo evaluations call it.
+    """
+    if factor < 1:
+        raise ValueError(f"factor must be a positive integer, got {factor}")
+
+    def upsample(values: torch.Tensor, size, mode: str) -> torch.Tensor:
+        batched = values.reshape(1, -1, *values.shape[-2:]).float()
+        return F.interpolate(batched, size=size, mode=mode).reshape(*values.shape[:-2], *size)
+
+    @torch.no_grad()
+    def estimate(*views: torch.Tensor):
+        size = views[0].shape[-2:]
+        small = [F.avg_pool2d(view[None], factor) for view in views]
+        if isinstance(estimator, nn.Module):
+            answer = estimator.eval()(*small)
+            answer = (answer[0] if isinstance(answer, (list, tuple)) else answer)[0]
+        else:
+            answer = estimator(*(view[0] for view in small))
+        if isinstance(answer, tuple):  # a stereo method: (disparity, has_estimate)
+            disparity, known = answer
+            return (factor * upsample(disparity, size, "bilinear"),
+                    upsample(known, size, "nearest").bool())
+        return factor * upsample(answer, size, "bilinear")
+
+    return estimate
 
 
 @torch.no_grad()
