@@ -8,10 +8,11 @@ scales it up:
 .. math:: T_{\\mathrm{run}} \\approx S \\cdot t_{\\mathrm{step}} + T_{\\mathrm{data}}, \\qquad
           S = \\min(E \\cdot |\\mathrm{loader}|,\\ \\mathrm{max\\_steps})
 
-with ``E`` epochs. The step is measured on ``TIMED_SAMPLES`` samples of a batch and scaled by
-the batch size (the cost of a convolution grows linearly with the batch), so that even the full
-preset's largest nets can be timed on a laptop; a step that comes out cheap is timed again on
-the whole batch, since the fixed costs of a small net's step do not grow with the batch. ``T_data`` is the rendering: once for a set
+with ``E`` epochs. The step is timed on ``n = TIMED_SAMPLES`` and on ``2 n`` samples of a batch
+and extrapolated to the batch size ``B`` along that line,
+``t(B) = t(n) + (B - n) (t(2n) - t(n)) / n`` (a step's fixed costs once, its per-sample cost
+``B`` times), so that even the full preset's largest nets can be timed on a laptop; a step that
+comes out cheap is timed again on the whole batch. ``T_data`` is the rendering: once for a set
 that is kept in memory (:func:`course_lib.config.keeps_rendered_data`), every step for one
 rendered on the fly, spread over :func:`course_lib.config.loader_workers` processes that work
 while the model computes (the slower of the two sets the pace).
@@ -143,8 +144,12 @@ def _estimate(model, optimizer, loss_fn, train_loader, epochs, max_steps, device
             torch.cuda.synchronize(device)
         return time.perf_counter() - started
 
-    step(warmup_batch, TIMED_SAMPLES)  # first-call costs: memory, kernel selection
-    step_seconds = step(batch, TIMED_SAMPLES) * scale
+    small = min(full_batch, TIMED_SAMPLES)
+    step(warmup_batch, min(full_batch, 2 * small))  # first-call costs: memory, kernel selection
+    one, two = step(batch, small), step(batch, min(full_batch, 2 * small))
+    # t(B) = t(n) + (B - n) t_sample: the fixed costs once, the per-sample cost B - n more times
+    per_sample = max(two - one, 0.0) / max(min(full_batch, 2 * small) - small, 1)
+    step_seconds = one + (full_batch - small) * per_sample
     if step_seconds < FULL_BATCH_TIMING_S:  # cheap enough: time the whole batch itself
         step(warmup_batch, full_batch)
         step_seconds = step(batch, full_batch)

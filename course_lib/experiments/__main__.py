@@ -54,14 +54,14 @@ def main(argv=None) -> int:
             with planning() as plan:
                 module.train_all(progress=False)
             print(f"notebook {NOTEBOOKS[module_number(number)][0]}:")
-            print(f"  {'run':<42}{'cached':<8}{'steps':>9}{'this machine':>14}{'one GPU':>10}"
+            print(f"  {'run':<46}{'cached':<8}{'steps':>9}{'this machine':>14}{'one GPU':>10}"
                   f"  checkpoint")
             for run in plan:
-                print(f"  {run['name']:<42}{'yes' if run['cached'] else 'no':<8}"
+                print(f"  {run['name']:<46}{'yes' if run['cached'] else 'no':<8}"
                       f"{run['steps']:>9}{format_duration(run['seconds']):>14}"
                       f"{format_duration(run['gpu_seconds']):>10}  {run['path'].name}")
             total = sum(run["seconds"] for run in plan), sum(run["gpu_seconds"] for run in plan)
-            print(f"  {'all runs':<42}{'':<8}{sum(run['steps'] for run in plan):>9}"
+            print(f"  {'all runs':<46}{'':<8}{sum(run['steps'] for run in plan):>9}"
                   f"{format_duration(total[0]):>14}{format_duration(total[1]):>10}")
         return 0
     if not args.notebook:
