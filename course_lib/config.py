@@ -8,7 +8,7 @@ Every notebook reads its sizes from the *preset*, chosen by the environment vari
 ``class``  the default: a few minutes per notebook on a 2-core laptop CPU
 ``full``   the sources' scale where they state it (a Flying Chairs-sized set, a
            FlyingThings3D-sized one, the speed paper's epochs): hours to days, for a GPU
-           machine with 32 GB of memory
+           machine (listing notebook 03's runs alone takes 15 GB of memory)
 =========  =====================================================================
 
 ``python -m course_lib.experiments --list --preset full`` prints every run's optimizer steps

@@ -30,8 +30,8 @@ import torch
 from course_lib.geometry import PinholeCamera
 from course_lib.io import MPH_IN_MS
 
-__all__ = ["MPH_PER_MS", "FLOW_QUANTILE", "block_split", "contiguous_runs", "random_split", "nearest_distance",
-           "derotate", "focus_of_expansion", "estimate_foe", "estimate_yaw", "geometric_speed",
+__all__ = ["MPH_PER_MS", "FLOW_QUANTILE", "block_split", "contiguous_runs", "random_split",
+           "nearest_distance", "derotate", "focus_of_expansion", "estimate_foe", "estimate_yaw", "geometric_speed",
            "median_smooth", "fit_scale",
            "disparity_scaled_flow", "hsv_flow_picture", "speed_errors", "time_stages"]
 
@@ -281,9 +281,10 @@ def geometric_speed(flow: torch.Tensor, depth, camera, fps: float,
         flow_quantile: in ``[0, 1)``; ``0`` keeps every well-conditioned pixel.
 
     The defaults are for real video, whose flow is estimated and whose car turns. Measured on a
-    weaving ``DrivingSequence(curves=True)`` at 12 m/s with Farneback flow and the true depth
-    (16 items, seed 1): median relative error 5.1 % with both defaults, 12.1 % with
-    ``flow_quantile=0``, 10.0 % with ``rotation=False`` and 19.9 % with neither.
+    weaving ``DrivingSequence(curves=True)`` at 12 m/s, 96 x 128, with Farneback flow and the
+    true depth (16 items, seed 1; the drive of ``tests/test_speed.py``): median relative error
+    5.0 % with both defaults, 11.4 % with ``flow_quantile=0``, 9.4 % with ``rotation=False``
+    and 18.7 % with neither.
         foe: ``(B, 2)`` pixels, e.g. :func:`estimate_foe`'s, for a camera that does not look
             along its motion (pitched or yawed on its mount) on a straight drive, so only with
             ``rotation=False`` (the yaw estimate assumes the FOE at the principal point);
