@@ -18,7 +18,7 @@ import argparse
 import torch
 
 from course_lib import config
-from course_lib.experiments.depth import compare_models, depth_data, depth_settings, depth_sizes
+from course_lib.experiments.depth import compare_models, depth_data, settings
 
 
 def main(argv=None) -> None:
@@ -26,13 +26,12 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of weights, batch order and augmentation (notebook: 0)")
     args = parser.parse_args(argv)
-    sizes = depth_sizes()
-    data = depth_data(sizes, seed=args.seed)
-    settings = depth_settings(sizes, data.source, seed=args.seed)
-    config.describe(seed=args.seed, size=sizes.size,
-                    n_train=sizes.n_train, n_test=sizes.n_test, width=settings.width,
-                    epochs=settings.epochs, threads=torch.get_num_threads())
-    comparison = compare_models(data, settings)
+    chosen = settings(seed=args.seed)
+    data = depth_data(chosen)
+    config.print_sizes(seed=args.seed, size=chosen.size,
+                    n_train=chosen.n_train, n_test=chosen.n_test, width=chosen.width,
+                    epochs=chosen.epochs, threads=torch.get_num_threads())
+    comparison = compare_models(data, chosen)
     print("\n" + comparison.report_table() + "\n")
     print(comparison.loss_table("rmse") + "\n")
     print(comparison.loss_table("abs_rel") + "\n")

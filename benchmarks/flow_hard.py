@@ -21,7 +21,7 @@ import torch
 
 from course_lib import config
 from course_lib.classical import dis, farneback, horn_schunck, lucas_kanade
-from course_lib.experiments.flow import flow_data, flow_settings, train_all
+from course_lib.experiments.flow import flow_data, settings as flow_settings, train_all
 from course_lib.metrics import evaluate_flow
 
 FLOWNETS = ("FlowNetS", "FlowNetC", "FlowNet2-CSS")

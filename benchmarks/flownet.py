@@ -24,10 +24,10 @@ os.environ["COURSE_PRESET"] = "class"  # the notebook's class preset, before cou
 
 from course_lib import config  # noqa: E402
 from course_lib.classical import dis, farneback  # noqa: E402
-from course_lib.experiments.flow import flow_data, flow_settings, train_all  # noqa: E402
+from course_lib.experiments.flow import flow_data, settings as flow_settings, train_all  # noqa: E402
 from course_lib.metrics.flow import epe  # noqa: E402
 from course_lib.models.flownet import FlowNet2CSS, FlowNetC, FlowNetS  # noqa: E402
-from course_lib.train import planning  # noqa: E402
+from course_lib.train import dry_run  # noqa: E402
 
 NETS = ("FlowNetS", "FlowNetC", "FlowNet2-CSS")
 
@@ -72,7 +72,7 @@ def speed_table(device) -> None:
 def epe_table() -> None:
     settings = flow_settings()
     data = flow_data(settings)
-    with planning() as plan:  # reload the notebook's runs; train nothing
+    with dry_run() as plan:  # reload the notebook's runs; train nothing
         models = train_all(settings, data, progress=False)
     missing = [run["name"] for run in plan if not run["cached"]]
     methods = {"Farneback": farneback, "DIS": dis}

@@ -4,16 +4,18 @@ Run as ``python benchmarks/flownet_longer.py [--pairs 4800] [--epochs 15]``. Not
 class-preset FlowNetS (width 0.25, 1,600 pairs, 6 epochs, constant learning rate after the
 warm-up) trails DIS on the held-out FlyingShapes set; this trains the same network with the
 notebook's recipe (``course_lib.experiments.flow``: Adam, the linear warm-up, clipping, the
-multi-scale EPE) on ``--pairs`` training pairs for ``--epochs`` epochs, the learning rate then
-decaying along half a cosine to 0, and prints the held-out EPE next to DIS's and the notebook
-run's figures. The run is cached under ``COURSE_DATA`` (checkpoint ``flownets_longer``).
+multi-scale EPE) on ``--pairs`` training pairs for ``--epochs`` epochs, the learning rate
+decaying along half a cosine to 0 from the first step on (:func:`course_lib.train.warmup_cosine`
+with ``decay_start=0``: the warm-up ramp multiplies the start of the cosine), and prints the
+held-out EPE next to DIS's and the notebook run's figures. The run is cached under
+``COURSE_DATA`` (checkpoint ``flownets_longer``).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
+import functools
 import os
 import time
 
@@ -23,16 +25,10 @@ os.environ["COURSE_PRESET"] = "class"  # the notebook's class preset, before cou
 
 from course_lib import config  # noqa: E402
 from course_lib.classical import dis  # noqa: E402
-from course_lib.experiments.flow import (flow_data, flow_loss, flow_settings,  # noqa: E402
-                                         linear_warmup)
+from course_lib.experiments.flow import flow_data, flow_loss, settings as flow_settings  # noqa: E402
 from course_lib.metrics.flow import epe  # noqa: E402
 from course_lib.models.flownet import FlowNetS  # noqa: E402
-from course_lib.train import fit, steps_per_epoch  # noqa: E402
-
-
-def warmup_then_cosine(step: int, warmup: int, total: int) -> float:
-    """``linear_warmup`` times ``(1 + cos(pi t / T)) / 2``: the factor falls from 1 to 0 over T steps."""
-    return linear_warmup(step, warmup) * 0.5 * (1 + math.cos(math.pi * min(step, total) / total))
+from course_lib.train import fit, steps_per_epoch, warmup_cosine  # noqa: E402
 
 
 def main() -> None:
@@ -48,8 +44,8 @@ def main() -> None:
     model = FlowNetS(width=settings.width)
     optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
     total = settings.epochs * steps_per_epoch(settings.n_train, settings.batch_size)
-    schedule = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda step: warmup_then_cosine(step, settings.warmup, total))
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
+        warmup_cosine, warmup=settings.warmup, total=total, final=0.0, decay_start=0))
     history = fit(model, data.train_loader, data.val_loader, flow_loss,
                   optimizer, settings.epochs, scheduler=schedule,
                   clip_grad_norm=settings.clip_grad_norm, checkpoint="flownets_longer",

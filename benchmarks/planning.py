@@ -31,7 +31,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra as scipy_dijkstra
 
-from course_lib.planning.problems import format_table, reachable, time_planners, wall_grid
+from course_lib.planning.problems import TIMING_COLUMNS, reachable, time_planners, wall_grid
+from course_lib.tables import format_table
 from course_lib.planning.sampling import free_space, path_length, rrt, rrt_star, shortcut_smooth
 from course_lib.planning.search import astar, grid_search
 
@@ -137,7 +138,7 @@ def main():
 
     rows = time_planners(args.sizes, seed=args.seed)
     print("Reachable goal (20 % obstacles, a long wall), corner to corner:")
-    print(format_table(rows))
+    print(format_table(rows, TIMING_COLUMNS))
     astar_ms = [row["cpu_ms"] for row in rows if row["planner"] == "A* octile"]
     print(f"\nA* octile CPU time grows as n^{growth_exponent(args.sizes, astar_ms):.2f} "
           f"(n^2 cells; the heap adds a log factor)")

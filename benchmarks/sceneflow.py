@@ -25,7 +25,9 @@ import time
 import torch
 
 from course_lib import config
+from course_lib.classical import classical_sceneflow
 from course_lib.experiments import sceneflow as experiment
+from course_lib.metrics import evaluate_sceneflow, kitti_sceneflow_table, sceneflow_network_method
 
 MAX_DISPARITY = 32  # SGBM's search range, as in notebook 07
 CLASSICAL, FIRST, SECOND, REFINED = ("classical (DIS+SGBM)", "FlowNetS + DispNetC",
@@ -34,10 +36,10 @@ CLASSICAL, FIRST, SECOND, REFINED = ("classical (DIS+SGBM)", "FlowNetS + DispNet
 
 def methods_of(nets: dict) -> dict:
     """The notebook's methods by the names of its table."""
-    return {CLASSICAL: lambda *views: experiment.classical_sceneflow(*views, MAX_DISPARITY),
-            FIRST: experiment.network_method(nets["first generation"], refine=False),
-            SECOND: experiment.network_method(nets["SceneFlowNet"], refine=False),
-            REFINED: experiment.network_method(nets["SceneFlowNet"], refine=True)}
+    return {CLASSICAL: lambda *views: classical_sceneflow(*views, MAX_DISPARITY),
+            FIRST: sceneflow_network_method(nets["first generation"], refine=False),
+            SECOND: sceneflow_network_method(nets["SceneFlowNet"], refine=False),
+            REFINED: sceneflow_network_method(nets["SceneFlowNet"], refine=True)}
 
 
 def claims(clean: dict, hard: dict) -> dict[str, bool]:
@@ -59,8 +61,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0, help="initial weights and batch order")
     args = parser.parse_args()
-    training = dataclasses.replace(experiment.preset_training(), seed=args.seed)
-    config.describe(size=training.size, n_test=training.n_test)
+    training = dataclasses.replace(experiment.settings(), seed=args.seed)
+    config.print_sizes(size=training.size, n_test=training.n_test)
     start = time.perf_counter()
     nets = experiment.train_all(training, progress=False)
     print(f"networks ready in {time.perf_counter() - start:.0f} s (trained or loaded from the "
@@ -68,10 +70,9 @@ def main() -> None:
     methods, tables = methods_of(nets), {}
     for split in ("test", "test_hard"):
         samples = experiment.sceneflow_split(training, split)
-        tables[split] = {name: experiment.evaluate_sceneflow(method, samples)
-                         for name, method in methods.items()}
-        print(experiment.kitti_table(tables[split], f"\nheld-out SceneFlowScenes ({split}), "
-                                     f"{training.size}, {len(samples)} samples, outliers in %"))
+        tables[split] = {name: evaluate_sceneflow(method, samples) for name, method in methods.items()}
+        print(kitti_sceneflow_table(tables[split], f"\nheld-out SceneFlowScenes ({split}), "
+                                    f"{training.size}, {len(samples)} samples, outliers in %"))
     print()
     for claim, held in claims(tables["test"], tables["test_hard"]).items():
         print(f"{'held    ' if held else 'NOT held'}  {claim}")

@@ -17,27 +17,32 @@ import torch
 
 from course_lib import config
 from course_lib.classical import dis, farneback
+from course_lib.datasets import SpeedItems
 from course_lib.experiments import speed as experiment
-from course_lib.speed import block_split, geometric_speed, speed_errors, time_stages
+from course_lib.models import predict_speeds, speed_regressor_output
+from course_lib.speed import (SPEED_ERROR_COLUMNS, geometric_rows, geometric_speed, speed_errors,
+                              time_stages)
+from course_lib.tables import format_table
+
+STAGE_COLUMNS = [("pipeline", "pipeline", ""), ("stages", "ms per stage", ""), ("fps", "fps", ".0f")]
 
 
 def main() -> None:
     config.seed_everything(0)
-    settings = experiment.speed_settings()  # the notebook's drive and schedule
-    config.describe(size=settings.size, num_frames=settings.num_frames, width=settings.width,
+    settings = experiment.settings()  # the notebook's drive and schedule
+    config.print_sizes(size=settings.size, num_frames=settings.num_frames, width=settings.width,
                     threads=torch.get_num_threads())
     started = time.perf_counter()
     _, data = experiment.drive_data(settings)
     print(f"rendered {len(data)} items with Farneback and DIS flow in "
           f"{time.perf_counter() - started:.0f} s")
-    train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
-                                     gap=settings.gap, seed=0)
+    train_idx, val_idx = settings.block_split(len(data))
     depth_net, flow_nets, _, _ = experiment.train_helpers(data, val_idx, settings)
     flow_net = flow_nets["FlowNetC"]
 
     flows = {"true flow": data.flow, "DIS": data.dis, "FlowNetC": data.extra["flownet"]}
     depths = {"constant": None, "predicted": data.extra["predicted_depth"], "true": data.depth}
-    geometric = experiment.geometric_rows(data, train_idx, flows, depths)
+    geometric = geometric_rows(data, train_idx, flows, depths)
     mean_speed = torch.full((len(val_idx),), float(data.speed[train_idx].mean()))
     table = [{"model": "mean prediction", "depth": "-",
               **speed_errors(mean_speed, data.speed[val_idx])}]
@@ -49,11 +54,11 @@ def main() -> None:
     table += learned
     print(f"\nblock split ({settings.num_blocks} blocks, gap {settings.gap} items), "
           f"{len(train_idx)} train / "
-          f"{len(val_idx)} val items\n" + experiment.results_table(table))
+          f"{len(val_idx)} val items\n" + format_table(table, SPEED_ERROR_COLUMNS))
 
     name = experiment.LEAK_MODEL
     leaky, (_, random_val) = experiment.train_leak_run(data, settings)
-    random_mse = speed_errors(experiment.predict_speeds(leaky, name, data, random_val),
+    random_mse = speed_errors(predict_speeds(leaky, name, SpeedItems(data, random_val)),
                               data.speed[random_val])["mse"]
     block_mse = next(row["mse"] for row in learned
                      if row["model"] == name and row["depth"] == "none")
@@ -61,7 +66,7 @@ def main() -> None:
 
     i = int(val_idx[0])
     frame1, frame2 = data.image1[i:i + 1], data.image2[i:i + 1]
-    item = {key: value[None] for key, value in experiment.SpeedItems(data, [i])[0].items()}
+    item = {key: value[None] for key, value in SpeedItems(data, [i])[0].items()}
     nvidia = models[(name, "none")]
     pipelines = {
         "geometric: DIS + UNet depth": {
@@ -78,14 +83,16 @@ def main() -> None:
                                                    data.camera, data.fps)},
         f"learned: {name}": {
             "flow (Farneback)": lambda: farneback(frame1[0], frame2[0]),
-            "regressor": lambda: experiment.regressor_output(nvidia, name, item)},
+            "regressor": lambda: speed_regressor_output(nvidia, name, item)},
     }
-    print("\nms per stage at 64 x 128 (NVIDIA input 66 x 220), batch 1:")
+    rows = []
     for pipeline, stages in pipelines.items():
         timing = time_stages(stages, repeats=config.choose(tiny=3, class_=30))
-        parts = ", ".join(f"{stage} {1000 * seconds:.1f}" for stage, seconds in timing.items()
-                          if stage not in ("total", "fps"))
-        print(f"  {pipeline:<36} {parts}  ->  {timing['fps']:.0f} fps")
+        rows.append({"pipeline": pipeline, "fps": timing["fps"], "stages": ", ".join(
+            f"{stage} {1000 * seconds:.1f}" for stage, seconds in timing.items()
+            if stage not in ("total", "fps"))})
+    title = "ms per stage at 64 x 128 (NVIDIA input 66 x 220), batch 1:"
+    print("\n" + format_table(rows, STAGE_COLUMNS, title=title))
 
 
 if __name__ == "__main__":

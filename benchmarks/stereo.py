@@ -5,11 +5,11 @@ busy machine).
 
 1. The held-out StereoScenes tables of the notebook (100 pairs, scene seed 3), clean and seen by
    the hard cameras (``experiments.stereo.HARD_CAMERA``, the same scenes), with the notebook's
-   classical methods (``experiments.stereo.classical_methods``), OpenCV's StereoBM and the three
+   classical methods (``course_lib.classical.classical_stereo_methods``), OpenCV's StereoBM and the three
    nets, and the notebook's ranking claims checked on them (printed as held / not held).
 2. The Middlebury "Motorcycle" pair at full resolution (741 x 500, disparity 0-64 px searched):
-   the same scores, the nets run on the pair shrunk by 2 (their answer doubled), as in the
-   notebook.
+   the same scores, the nets run on the pair shrunk by 2 (their answer doubled,
+   ``course_lib.metrics.at_lower_resolution``), as in the notebook.
 3. Seconds per pair at 500 x 741 for every method, the nets at full resolution too (a net's
    time does not depend on its weights).
 
@@ -29,24 +29,13 @@ import time
 import torch
 
 from course_lib import config
-from course_lib.classical import stereo_bm
-from course_lib.datasets.real import MiddleburyMotorcycle
-from course_lib.experiments.stereo import (classical_methods, dense_method, evaluate_stereo,
-                                           preset_training, results_table, stereo_split,
-                                           train_all)
+from course_lib.classical import classical_stereo_methods, stereo_bm
+from course_lib.datasets import MiddleburyMotorcycle
+from course_lib.experiments import stereo as experiment
+from course_lib.metrics import at_lower_resolution, dense_method, evaluate_stereo, stereo_table
+from course_lib.tables import format_table
 
 REAL_RANGE = 64  # px searched on the motorcycle (its disparities reach 60 px)
-
-
-def half_resolution(method):
-    """Run ``method`` on the pair shrunk by 2 and double its disparity back to full size."""
-    def estimate(left, right):
-        small = [torch.nn.functional.avg_pool2d(view[None], 2)[0] for view in (left, right)]
-        disparity, _ = method(*small)
-        full = torch.nn.functional.interpolate(disparity[None, None], size=left.shape[-2:],
-                                               mode="bilinear")[0, 0]
-        return 2 * full, torch.ones(left.shape[-2:], dtype=torch.bool)
-    return estimate
 
 
 def best_seconds(method, sample, repeats: int = 3) -> float:
@@ -81,42 +70,42 @@ def main():
     parser.add_argument("--seed", type=int, default=0, help="initial weights and batch order")
     parser.add_argument("--skip-synthetic", action="store_true")
     args = parser.parse_args()
-    training = dataclasses.replace(preset_training(), seed=args.seed)
-    nets = train_all(training)
+    training = dataclasses.replace(experiment.settings(), seed=args.seed)
+    nets = experiment.train_all(training)
     print(f"{torch.get_num_threads()} torch threads, preset {config.preset()}, seed {args.seed}\n")
 
     if not args.skip_synthetic:
         synthetic_range = 32 if config.preset() != "tiny" else 24
-        methods = classical_methods(synthetic_range)
+        methods = classical_stereo_methods(synthetic_range)
         methods["OpenCV StereoBM"] = lambda l, r: stereo_bm(l, r, synthetic_range)
         methods.update({name: dense_method(net) for name, net in nets.items()})
         tables = {}
         for split in ("test", "test_hard"):
-            test_set = stereo_split(training, split)
+            test_set = experiment.stereo_split(training, split)
             samples = [test_set[i] for i in range(len(test_set))]
             tables[split] = {name: evaluate_stereo(method, samples) for name, method in methods.items()}
-            print(results_table(tables[split], f"held-out StereoScenes ({split}), {len(samples)} pairs, "
-                                               f"{training.size[0]}x{training.size[1]}, scene seed "
-                                               f"{training.seeds[2]}"), "\n")
+            print(stereo_table(tables[split], f"held-out StereoScenes ({split}), {len(samples)} pairs, "
+                                              f"{training.size[0]}x{training.size[1]}, scene seed "
+                                              f"{training.seeds[2]}"), "\n")
         for claim, held in ranking_claims(tables["test"], tables["test_hard"]).items():
             print(f"{'held    ' if held else 'NOT held'}  {claim}")
         print()
 
-    classical = classical_methods(REAL_RANGE)
+    classical = classical_stereo_methods(REAL_RANGE)
     classical["OpenCV StereoBM"] = lambda l, r: stereo_bm(l, r, REAL_RANGE)
     moto = MiddleburyMotorcycle()[0]
     real_methods = dict(classical)
-    real_methods.update({f"{name} (1/2)": half_resolution(dense_method(net))
+    real_methods.update({f"{name} (1/2)": at_lower_resolution(dense_method(net), 2)
                          for name, net in nets.items()})
     real = {name: evaluate_stereo(method, [moto]) for name, method in real_methods.items()}
     for name in real:
         real[name]["seconds"] = best_seconds(real_methods[name], moto)
-    print(results_table(real, "Middlebury Motorcycle, 741x500, one pair (s/pair: best of 3)"))
+    print(stereo_table(real, "Middlebury Motorcycle, 741x500, one pair (s/pair: best of 3)"))
 
-    print("\nseconds per pair at 500x741 (best of 3)")
     timed = {**real_methods, **{f"{name} (full res)": dense_method(net) for name, net in nets.items()}}
-    for name, method in timed.items():
-        print(f"{name:<36}{best_seconds(method, moto):>8.3f}")
+    rows = [{"method": name, "seconds": best_seconds(method, moto)} for name, method in timed.items()]
+    print(format_table(rows, [("method", "method", ""), ("seconds", "s/pair", ".3f")],
+                       title="\nseconds per pair at 500x741 (best of 3)"))
 
 
 if __name__ == "__main__":

@@ -1,13 +1,14 @@
-"""Exactness and cost of reading video frames by seeking versus in order (course_lib.io.VideoFrames).
+"""Exactness and cost of reading video frames by seeking versus in order (``VideoFrames``).
 
     python benchmarks/video_frames.py [--frames 300] [--codec mp4v]
 
 Writes a synthetic 640 x 480 video (the comma.ai size) whose frame ``i`` carries its own index
 as a bar code, then reads every frame two ways: seeking with ``CAP_PROP_POS_FRAMES`` (what
-``CommaSpeed`` did before) and :class:`course_lib.io.VideoFrames` (decoding in order). It prints
-how many frames each way returned the wrong index (a shifted label) and the time per sample
-pair ``(i, i + 1)`` in order and in random order. Seeking is exact on some builds and codecs and
-not on others; the in-order reader is exact by construction, and this table shows its price.
+``CommaSpeed`` did before) and :class:`course_lib.datasets.formats.VideoFrames` (decoding in
+order). It prints how many frames each way returned the wrong index (a shifted label) and the
+time per sample pair ``(i, i + 1)`` in order and in random order. Seeking is exact on some
+builds and codecs and not on others; the in-order reader is exact by construction, and this
+table shows its price.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from course_lib import io
+from course_lib.datasets import formats
 
 BITS = 12  # frame indices up to 4095
 COMMA_FRAMES = 20400  # train.mp4 of the comma.ai speed challenge
@@ -73,7 +74,7 @@ def main() -> None:
         seek_wrong = sum(index_of(read_by_seeking(path, i)) != i for i in indices)
         seek_s = (time.perf_counter() - started) / len(indices)
 
-        video = io.VideoFrames(path)
+        video = formats.VideoFrames(path)
         started = time.perf_counter()
         order_wrong = sum(index_of(video.read(i, 2)[0]) != i for i in indices)
         order_s = (time.perf_counter() - started) / len(indices)

@@ -13,19 +13,20 @@ Nothing is imported until it is used (module ``__getattr__``, PEP 562), so that
 """
 
 import importlib
-import os
+import importlib.util
 
 __version__ = "0.1.0"
 
-# The submodules and subpackages: every ``name.py`` and every folder with an ``__init__.py``.
-__all__ = sorted(entry.name.removesuffix(".py") for entry in os.scandir(__path__[0])
-                 if not entry.name.startswith("_")
-                 and (entry.name.endswith(".py")
-                      or os.path.exists(os.path.join(entry.path, "__init__.py"))))
+__all__ = ["checks", "classical", "config", "datasets", "detection", "experiments", "geometry",
+           "io", "losses", "metrics", "models", "planning", "speed", "synthetic", "tables",
+           "train", "transforms", "viz"]
+"""The parts that a notebook or an assignment uses. The plumbing under them (``conventions``,
+``fingerprint``, ``checkpoints``, ``distributed``, ``estimates``) is reached the same way,
+``course_lib.fingerprint``, but is not part of the face."""
 
 
 def __getattr__(name: str):
-    if name in __all__:
+    if not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 

@@ -43,7 +43,7 @@ import torch
 
 __all__ = ["PRESETS", "DEFAULT_PRESET", "DEVICES", "RETRAIN_WORDS", "preset", "choose",
            "uses_checkpoint_cache", "keeps_rendered_data", "loader_workers", "retrain_requested",
-           "seed_everything", "device", "data_root", "describe"]
+           "seed_everything", "device", "data_root", "print_sizes"]
 
 PRESETS = ("tiny", "class", "full")
 DEFAULT_PRESET = "class"
@@ -145,7 +145,7 @@ def data_root() -> Path:
     return _resolved_roots[root]
 
 
-def describe(**sizes) -> None:
+def print_sizes(**sizes) -> None:
     """Print one line naming the preset, the device and the sizes a notebook chose."""
     parts = [f"preset={preset()}", f"device={device()}"]
     parts += [f"{key}={value}" for key, value in sizes.items()]

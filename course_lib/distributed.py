@@ -7,9 +7,10 @@ machine). :func:`course_lib.train.fit` reads them through :func:`context`, and t
 * joins the process group (``nccl`` on CUDA, ``gloo`` on the CPU) and uses ``cuda:LOCAL_RANK``;
 * wraps the model in ``DistributedDataParallel``, which all-reduces (averages) the gradients,
   so that every process takes the same optimiser step;
-* gives each process its share of the training data (``DistributedSampler``): with a
-  per-process batch ``b``, one step sees ``N b`` samples, like one process with batch ``N b``
-  (the convention of DDP and Lightning);
+* gives each process its share of the training data (``DistributedSampler``): the loader
+  given to ``fit`` has the global batch ``B``, each process loads ``B / N`` samples of its
+  shard per step, so one step sees ``B`` samples, as on one process (a ``B`` that does not
+  split evenly is refused);
 * sums the loss and metrics of all processes (:func:`all_sum`), so every rank records the
   same ``History`` and makes the same early-stopping decision.
 
@@ -26,8 +27,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Subset
 
-__all__ = ["Context", "all_sum", "barrier", "broadcast_int", "context", "shard_for_evaluation",
-           "shard_for_training", "wrap_model"]
+__all__ = ["Context", "all_sum", "barrier", "broadcast_int", "check_training_loader", "context",
+           "shard_for_evaluation", "shard_for_training", "wrap_model"]
 
 
 @dataclass(frozen=True)
@@ -87,8 +88,23 @@ def broadcast_int(value: int, ctx: Context, device: torch.device) -> int:
     return int(tensor.item())
 
 
+def check_training_loader(loader, ctx: Context) -> None:
+    """Refuse training data that cannot be shared out over the processes: anything but a
+    DataLoader (``TypeError``), or a global batch ``B`` that ``world_size`` does not divide
+    (``ValueError``). Nothing to check on one process."""
+    if not ctx.active:
+        return
+    if not isinstance(loader, DataLoader):
+        raise TypeError("under torchrun the training data must be a torch DataLoader (fit "
+                        f"shards its dataset across processes), got {type(loader).__name__}")
+    if loader.batch_size is None or loader.batch_size % ctx.world_size:
+        raise ValueError(f"the global batch {loader.batch_size} does not split evenly over "
+                         f"{ctx.world_size} processes")
+
+
 def shard_for_training(loader, ctx: Context, device: torch.device):
-    """The DataLoader rebuilt with a ``DistributedSampler`` (same batch size per process).
+    """This process's DataLoader: a ``DistributedSampler`` shard of the dataset, in batches of
+    ``b = B / world_size`` for the global batch ``B = loader.batch_size``.
 
     The sampler shuffles when the original loader did (its ``RandomSampler``), with a seed
     that rank 0 chooses from its loader's generator, so every rank draws the same permutation
@@ -96,19 +112,17 @@ def shard_for_training(loader, ctx: Context, device: torch.device):
     """
     if not ctx.active:
         return loader
-    if not isinstance(loader, DataLoader):
-        raise TypeError("under torchrun the training data must be a torch DataLoader (fit "
-                        f"shards its dataset across processes), got {type(loader).__name__}")
+    check_training_loader(loader, ctx)
     generator = loader.generator
     seed = generator.initial_seed() if generator is not None else torch.initial_seed()
     sampler = DistributedSampler(loader.dataset, num_replicas=ctx.world_size, rank=ctx.rank,
                                  shuffle=isinstance(loader.sampler, RandomSampler),
                                  seed=broadcast_int(seed % 2**62, ctx, device),
                                  drop_last=loader.drop_last)
-    return DataLoader(loader.dataset, batch_size=loader.batch_size, sampler=sampler,
-                      num_workers=loader.num_workers, collate_fn=loader.collate_fn,
-                      pin_memory=loader.pin_memory, drop_last=loader.drop_last,
-                      worker_init_fn=loader.worker_init_fn,
+    return DataLoader(loader.dataset, batch_size=loader.batch_size // ctx.world_size,
+                      sampler=sampler, num_workers=loader.num_workers,
+                      collate_fn=loader.collate_fn, pin_memory=loader.pin_memory,
+                      drop_last=loader.drop_last, worker_init_fn=loader.worker_init_fn,
                       persistent_workers=loader.persistent_workers)
 
 

@@ -1,7 +1,7 @@
 """What a training run will cost: its optimizer steps, and its time from one measured step.
 
 ``python -m course_lib.experiments --list`` asks :func:`course_lib.train.fit` to plan instead
-of train (:func:`course_lib.train.planning`); for every run, ``fit`` calls :func:`estimate_run`,
+of train (:func:`course_lib.train.dry_run`); for every run, ``fit`` calls :func:`estimate_run`,
 which times one optimizer step on a copy of the model (the model itself is left untouched) and
 scales it up:
 

@@ -8,15 +8,22 @@ optimiser, the loss and metric functions, the scheduler, the data and the loop's
 * numbers, strings, ``None``, lists, tuples and dicts stay themselves (floats by ``repr``, so
   ``0.1`` and ``0.1000001`` differ); tensors and numpy arrays become their dtype, shape and the
   SHA-256 of their bytes;
-* a function becomes its qualified name plus the SHA-256 of its source
-  (``inspect.getsource``), together with the values it closes over and the plain-data globals
-  it reads (so ``lambda step: min(1, step / warmup)`` changes when ``warmup`` does); a
+* code is described by what it *does*, not how it is written. A function or class of
+  course_lib becomes its qualified name plus :func:`code_digest` of its module: the SHA-256 of
+  the normalised code (the syntax tree without docstrings, comments or formatting) of that
+  module and of every course_lib module it imports, directly or not. Editing ``epe`` therefore
+  changes the key of every loss that can reach it, editing a docstring changes no key, and
+  editing a module the run cannot import (the path planners, for a flow run) changes none.
+  A function of your own (a notebook cell) becomes its normalised source, the values it closes
+  over and the globals it reads: plain values, and the functions, classes and modules it can
+  call, described by these same rules (so ``lambda step: min(1, step / warmup)`` changes when
+  ``warmup`` does, and a notebook loss changes when the ``epe`` it calls does). A
   ``functools.partial`` becomes its function and arguments;
-* an object with a ``describe()`` method (the course's datasets) becomes what it returns; any
-  other object becomes its class (qualified name and source hash) and its attributes;
+* an object with a ``describe()`` method (the course's datasets) becomes what it returns and
+  the code of its class (so a fix in the renderer of a procedural dataset renders anew); any
+  other object becomes its class and its attributes;
 * code from PyTorch, NumPy and the other installed libraries is described by name only, so a
-  class can share checkpoints across library versions; course_lib's code and your own code are
-  described by their source, so editing a loss trains again.
+  class can share checkpoints across library versions.
 
 A ``repr`` that contains a memory address (``<... at 0x7f...>``) never enters a description:
 it would change on every run and the cache would never hit.
@@ -29,15 +36,19 @@ content of three samples (first, middle, last).
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import enum
 import functools
 import hashlib
+import importlib
+import importlib.util
 import inspect
 import json
 import re
 import sys
 import sysconfig
+import textwrap
 import types
 import weakref
 from pathlib import Path, PurePath
@@ -46,7 +57,8 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset, TensorDataset
 
-__all__ = ["describe", "describe_data", "describe_loader", "key_of"]
+__all__ = ["code_digest", "describe", "describe_data", "describe_loader", "key_of",
+           "weights_digest"]
 
 MAX_DEPTH = 8
 """Nesting depth after which an object is described by its class only (guards against cycles)."""
@@ -61,6 +73,17 @@ def key_of(description) -> str:
     """SHA-256 (hex) of a description's canonical JSON (sorted keys, no whitespace)."""
     text = json.dumps(description, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def weights_digest(module: torch.nn.Module) -> str:
+    """A short name for a module's weights: the first 12 hex digits of the SHA-256 over its
+    state dict, entry by entry in sorted order (the entry's name, then its tensor's bytes).
+    Equal weights give equal digests whatever the device or memory layout."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(module.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:12]
 
 
 def _bytes_hash(data: bytes) -> str:
@@ -109,7 +132,7 @@ def _is_library_code(obj) -> bool:
     of its losses or models changes the key.
     """
     module = getattr(obj, "__module__", None) or ""
-    if module.split(".")[0] in ("course_lib", "__main__"):
+    if _is_course_module(module) or module.split(".")[0] == "__main__":
         return False
     if module == "builtins" or module.split(".")[0] in sys.stdlib_module_names:
         return True
@@ -117,11 +140,139 @@ def _is_library_code(obj) -> bool:
     return bool(file) and str(Path(file)).startswith(_LIBRARY_FOLDERS)
 
 
-def _source_hash(obj) -> str:
-    """SHA-256 of ``inspect.getsource(obj)``; of the compiled code where there is no source."""
+def _is_course_module(name: str) -> bool:
+    return name == "course_lib" or name.startswith("course_lib.")
+
+
+# ----------------------------------------------------------------------------- normalised code
+
+def _without_docstrings(tree: ast.AST) -> ast.AST:
+    """The tree with the docstring of every module, class and function removed."""
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+                and body and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return tree
+
+
+def normalised_code(source: str) -> str:
+    """``source`` as its syntax tree without docstrings (``ast.dump``, no line numbers).
+
+    Comments, blank lines, line breaks and docstrings leave it unchanged; any change to what
+    the code computes (a name, a constant, an operator) changes it.
+    """
+    return ast.dump(_without_docstrings(ast.parse(textwrap.dedent(source))))
+
+
+def _read_source(path: str) -> str:
+    return Path(path).read_text(encoding="utf-8")
+
+
+def _module_file(name: str) -> str | None:
+    """The source file of module ``name`` (``None`` if it has none or does not exist)."""
     try:
-        return _bytes_hash(inspect.getsource(obj).encode())
-    except (OSError, TypeError):
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):  # a parent that is a module, not a package
+        return None
+    origin = getattr(spec, "origin", None)
+    return origin if origin and origin.endswith(".py") else None
+
+
+def _submodules(package: str) -> list[str]:
+    """Every course_lib module inside ``package`` (a package's lazy re-exports hide them)."""
+    file = _module_file(package)
+    if file is None or Path(file).name != "__init__.py":
+        return []
+    folder = Path(file).parent
+    return [".".join((package, *p.relative_to(folder).with_suffix("").parts[:-1]))
+            if p.name == "__init__.py" else
+            ".".join((package, *p.relative_to(folder).with_suffix("").parts))
+            for p in sorted(folder.rglob("*.py")) if p != Path(file)]
+
+
+def _imported_name(base: str, name: str) -> str:
+    """The module that ``from base import name`` reads: ``base.name`` when that is a module,
+    else the course_lib module that defines the object ``name`` (a re-export points to its
+    definition), else ``base`` itself."""
+    if _module_file(f"{base}.{name}") is not None:
+        return f"{base}.{name}"
+    value = getattr(importlib.import_module(base), name, None)
+    defined_in = getattr(value, "__module__", None) if callable(value) else None
+    return defined_in if defined_in and _is_course_module(defined_in) else base
+
+
+def _course_imports(name: str, tree: ast.AST, is_package: bool) -> set[str]:
+    """The course_lib modules that module ``name`` imports anywhere in its code (also inside
+    functions: a deferred import is still a dependency)."""
+    package = name if is_package else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names if _is_course_module(alias.name)}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parent = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                base = f"{parent}.{base}" if base else parent
+            if _is_course_module(base):
+                found |= {_imported_name(base, alias.name) for alias in node.names}
+    return found
+
+
+@functools.lru_cache(maxsize=None)
+def _module_code(name: str) -> tuple[str, frozenset[str]]:
+    """(SHA-256 of the normalised code of module ``name``, the course_lib modules it imports)."""
+    file = _module_file(name)
+    if file is None:
+        return "no source", frozenset()
+    tree = ast.parse(_read_source(file))
+    is_package = Path(file).name == "__init__.py"
+    imports = _course_imports(name, tree, is_package)
+    if is_package:
+        imports |= set(_submodules(name))
+    digest = _bytes_hash(ast.dump(_without_docstrings(tree)).encode())
+    return digest, frozenset(imports - {name})
+
+
+@functools.lru_cache(maxsize=None)
+def code_digest(module: str) -> str:
+    """SHA-256 of the normalised code of ``module`` and of every course_lib module it imports,
+    directly or through others (its import closure).
+
+    The code is read once per session (editing course_lib while a notebook runs needs a
+    kernel restart anyway). :func:`import_closure` lists the modules.
+    """
+    lines = [f"{name}:{_module_code(name)[0]}" for name in import_closure(module)]
+    return _bytes_hash("\n".join(lines).encode())
+
+
+def import_closure(module: str) -> list[str]:
+    """``module`` and every course_lib module it imports, directly or not, sorted."""
+    seen, todo = set(), [module]
+    while todo:
+        name = todo.pop()
+        if name not in seen:
+            seen.add(name)
+            todo.extend(_module_code(name)[1] - seen)
+    return sorted(seen)
+
+
+def forget_code() -> None:
+    """Read course_lib's code again at the next :func:`code_digest` (after editing it)."""
+    _module_code.cache_clear()
+    code_digest.cache_clear()
+
+
+def _user_code_hash(obj) -> str:
+    """SHA-256 of the normalised source of a function or class of your own; of its compiled
+    code where there is no source (a function made by ``exec``) or it does not parse alone
+    (a lambda in the middle of a line)."""
+    try:
+        return _bytes_hash(normalised_code(inspect.getsource(obj)).encode())
+    except (OSError, TypeError, SyntaxError):
         code = getattr(obj, "__code__", None)
         if code is None:
             return "no source"
@@ -131,6 +282,18 @@ def _source_hash(obj) -> str:
 def _code_constants(code: types.CodeType) -> list:
     return [_code_constants(c) if isinstance(c, types.CodeType) else repr(c)
             for c in code.co_consts]
+
+
+def _code_of(obj, depth: int) -> dict:
+    """What a function's or class's code is: :func:`code_digest` of its course_lib module, or
+    the normalised source of your own code; with the globals it reads (:func:`_globals_read`)."""
+    module = getattr(obj, "__module__", None) or ""
+    own = not _is_course_module(module)
+    description = {"source": _user_code_hash(obj)} if own else {"code": code_digest(module)}
+    reads = _globals_read(obj, depth, plain_only=not own)
+    if reads:
+        description["globals"] = reads
+    return description
 
 
 def _qualified_name(obj) -> str:
@@ -146,23 +309,49 @@ def _is_plain(value) -> bool:
 
 
 def _function(fn, depth: int) -> dict:
-    """A function: name and source, the cells it closes over and the plain globals it reads."""
+    """A function: its name and code (:func:`_code_of`) and the cells it closes over."""
     description = {"function": _qualified_name(fn)}
     if _is_library_code(fn):
         return description
-    description["source"] = _source_hash(fn)
+    description.update(_code_of(fn, depth))
     code = getattr(fn, "__code__", None)
     if code is not None and fn.__closure__:
         description["closure"] = {name: describe(cell.cell_contents, depth + 1)
                                   for name, cell in zip(code.co_freevars, fn.__closure__)
                                   if _cell_is_set(cell)}
-    if code is not None:
-        reads = {name: fn.__globals__[name] for name in sorted(_names_read(code))
-                 if name in getattr(fn, "__globals__", {})}
-        plain = {name: value for name, value in reads.items() if _is_plain(value)}
-        if plain:
-            description["globals"] = describe(plain, depth + 1)
     return description
+
+
+def _is_code(value) -> bool:
+    return isinstance(value, (types.FunctionType, type, functools.partial, types.ModuleType))
+
+
+def _functions_of(obj) -> list:
+    """``obj`` itself if a function; a class's own methods (also static, class and property)."""
+    if not isinstance(obj, type):
+        return [obj] if getattr(obj, "__code__", None) is not None else []
+    found = []
+    for member in vars(obj).values():
+        member = getattr(member, "__func__", member)
+        for fn in (member, getattr(member, "fget", None)):
+            if isinstance(fn, types.FunctionType):
+                found.append(fn)
+    return found
+
+
+def _globals_read(obj, depth: int, plain_only: bool = False) -> dict:
+    """The globals that the code of ``obj`` reads: plain values, and (for your own code) the
+    functions, classes and modules it can call, each described by its own code."""
+    reads = {}
+    for fn in _functions_of(obj):
+        names = _names_read(fn.__code__)
+        for name in sorted(names & fn.__globals__.keys()):
+            value = fn.__globals__[name]
+            if value is obj or value is fn:
+                continue  # a recursive function, a class naming itself
+            if _is_plain(value) or (not plain_only and _is_code(value)):
+                reads[name] = value
+    return {name: describe(value, depth + 1) for name, value in sorted(reads.items())}
 
 
 def _cell_is_set(cell) -> bool:
@@ -188,7 +377,7 @@ def _module(module: torch.nn.Module) -> dict:
     return {"module": _qualified_name(type(module)),
             "repr": _MEMORY_ADDRESS.sub("", repr(module)),
             "state": {name: _tensor(value) for name, value in module.state_dict().items()},
-            "classes": {_qualified_name(c): _source_hash(c) for c in own_classes}}
+            "classes": {_qualified_name(c): _code_of(c, 0) for c in own_classes}}
 
 
 def _object(value, depth: int) -> dict:
@@ -196,7 +385,7 @@ def _object(value, depth: int) -> dict:
     cls = type(value)
     description = {"object": _qualified_name(cls)}
     if not _is_library_code(cls):
-        description["source"] = _source_hash(cls)
+        description.update(_code_of(cls, depth))
     attributes = getattr(value, "__dict__", None)
     if attributes is not None:
         description["attributes"] = describe(
@@ -244,15 +433,17 @@ def describe(value, depth: int = 0):
         return _function(value, depth)
     if isinstance(value, type):
         return ({"class": _qualified_name(value)} if _is_library_code(value)
-                else {"class": _qualified_name(value), "source": _source_hash(value)})
+                else {"class": _qualified_name(value), **_code_of(value, depth)})
     if isinstance(value, types.ModuleType):
+        if _is_course_module(value.__name__):
+            return {"python_module": value.__name__, "code": code_digest(value.__name__)}
         return {"python_module": value.__name__}
     if isinstance(value, torch.nn.Module):
         return _module(value)
     if isinstance(value, (Dataset, DataLoader)):
         return describe_data(value, depth)
     if callable(getattr(value, "describe", None)):
-        return {"described": _qualified_name(type(value)),
+        return {"described": _qualified_name(type(value)), **_class_code(type(value), depth),
                 "as": describe(value.describe(), depth + 1)}
     if dataclasses.is_dataclass(value):
         return {"dataclass": _qualified_name(type(value)),
@@ -269,12 +460,18 @@ def _samples_hash(samples) -> str:
     return digest.hexdigest()
 
 
+def _class_code(cls: type, depth: int) -> dict:
+    """The code of a class of course_lib or of your own (``{}`` for a library's class)."""
+    return {} if _is_library_code(cls) else _code_of(cls, depth)
+
+
 def describe_data(data, depth: int = 0):
     """A dataset, a dataset wrapper, a DataLoader or a plain list of samples, as plain data."""
     if isinstance(data, DataLoader):
         return describe_loader(data)
     if callable(getattr(data, "describe", None)):
-        return {"dataset": _qualified_name(type(data)), "as": describe(data.describe(), depth + 1)}
+        return {"dataset": _qualified_name(type(data)), **_class_code(type(data), depth),
+                "as": describe(data.describe(), depth + 1)}
     if isinstance(data, Subset):
         return {"subset": describe_data(data.dataset, depth + 1),
                 "indices": describe([int(i) for i in data.indices])}
@@ -285,7 +482,8 @@ def describe_data(data, depth: int = 0):
     if isinstance(data, (list, tuple)):
         return {"samples": len(data), "content": _samples_hash(data)}
     length = len(data) if hasattr(data, "__len__") else None
-    description = {"dataset": _qualified_name(type(data)), "length": length}
+    description = {"dataset": _qualified_name(type(data)), **_class_code(type(data), depth),
+                   "length": length}
     if length:
         probes = sorted({0, length // 2, length - 1})
         description["probes"] = probes
@@ -293,17 +491,17 @@ def describe_data(data, depth: int = 0):
     return description
 
 
-def describe_loader(loader, world_size: int = 1):
-    """A DataLoader: its data, the global batch (per-process batch x processes) and its order.
+def describe_loader(loader):
+    """A DataLoader: its data, its batch (the global batch: under torchrun each process loads
+    a share of it, :func:`course_lib.distributed.shard_for_training`) and its order.
 
     Anything else that is iterated as the training data (a list of batches) is described by
     content, like a list of samples.
     """
     if not isinstance(loader, DataLoader):
         return describe_data(loader)
-    per_process = loader.batch_size
     return {"data": describe_data(loader.dataset),
-            "global_batch": per_process * world_size if per_process else None,
+            "global_batch": loader.batch_size,
             "sampler": _qualified_name(type(loader.sampler)),
             "drop_last": loader.drop_last,
             "generator": loader.generator.initial_seed() if loader.generator is not None else None,

@@ -1,5 +1,6 @@
-"""Speed from a dashcam: leak-free splits, the geometric (flow + depth) speed estimator, the
-speed paper's flow picture, errors and a per-stage timer.
+"""Speed from a dashcam: leak-free splits, the geometric (flow + depth) speed estimator and the
+speed paper's depth scaling of the flow, errors and a per-stage timer (the learned regressors
+and the flow picture they read: :mod:`course_lib.models.speed_regressors`).
 
 The physics (a pinhole camera with focal length ``f`` and principal point ``c``, moving forward
 by ``T`` metres between two frames, looking at a static point at depth ``Z``): the point's
@@ -27,15 +28,16 @@ from typing import Callable
 import numpy as np
 import torch
 
+from course_lib.conventions import MPH_IN_MS
 from course_lib.geometry import PinholeCamera
-from course_lib.io import MPH_IN_MS
 
 __all__ = ["MPH_PER_MS", "FLOW_QUANTILE", "block_split", "contiguous_runs", "random_split",
            "nearest_distance", "derotate", "focus_of_expansion", "estimate_foe", "estimate_yaw", "geometric_speed",
            "median_smooth", "fit_scale",
-           "disparity_scaled_flow", "hsv_flow_picture", "speed_errors", "time_stages"]
+           "disparity_scaled_flow", "geometric_rows", "disparity_scaled_rows",
+           "speed_errors", "SPEED_ERROR_COLUMNS", "time_stages"]
 
-MPH_PER_MS = 1.0 / MPH_IN_MS  # 1 m/s = 2.23694 mph (io.MPH_IN_MS: one mph in m/s, exact)
+MPH_PER_MS = 1.0 / MPH_IN_MS  # 1 m/s = 2.23694 mph (conventions.MPH_IN_MS: one mph in m/s, exact)
 FLOW_QUANTILE = 0.25
 """:func:`geometric_speed`'s default: each item's quarter of pixels with the least radial flow
 does not vote (chosen among 0, 1/4, 1/2 and 3/4 on notebook 06's training block, FlowNetC flow)."""
@@ -355,29 +357,49 @@ def disparity_scaled_flow(flow: torch.Tensor, depth: torch.Tensor,
     return mean_flow / mean_disparity.clamp_min(1e-12)
 
 
-# ----------------------------------------------------------------------------- the paper's input
+def geometric_rows(data, train_idx, flows: dict, depths: dict, rotation: bool = True,
+                   exclude_hood: bool = True, flow_quantile: float = FLOW_QUANTILE,
+                   batch_size: int = 64) -> dict:
+    """:func:`geometric_speed` of every item of a drive for every ``flow`` x ``depth``.
 
-def hsv_flow_picture(flow: torch.Tensor) -> torch.Tensor:
-    """The SpeedChallenge community's picture of a flow (the speed paper's text does not describe
-    its flow input): hue = direction, saturation 1, value = magnitude min-max normalised per
-    picture, converted to RGB in ``[0, 1]``.
-
-    ``flow (B, 2, H, W)`` pixels -> ``(B, 3, H, W)``. Because of the per-picture normalisation,
-    ``hsv_flow_picture(k * flow) == hsv_flow_picture(flow)`` for every ``k > 0``: the picture has
-    lost the flow's scale, the very quantity that measures speed.
+    ``data``: a :class:`~course_lib.datasets.DriveData` (its ``valid``, ``hood``, ``speed``,
+    ``camera`` and ``fps``). ``flows`` maps names to ``(N, 2, H, W)`` px; ``depths`` maps names
+    to ``(N, H, W)`` metres or to ``None`` for the constant-depth baseline: depth 1 for every
+    pixel, times the scale (the one depth, metres) that :func:`fit_scale` fits on ``train_idx``.
+    The pixels used are ``valid & ~hood`` (``exclude_hood=False``: ``valid``); ``rotation`` and
+    ``flow_quantile`` are :func:`geometric_speed`'s (its defaults). Items are estimated
+    ``batch_size`` at a time. Returns ``{(flow_name, depth_name): (N,) speeds}``.
     """
-    flow = _check_flow(flow, "hsv_flow_picture").float()
-    hue = torch.remainder(torch.atan2(flow[:, 1], flow[:, 0]), 2 * math.pi) / (math.pi / 3)
-    magnitude = torch.linalg.vector_norm(flow, dim=1)
-    low = magnitude.flatten(1).min(1).values.view(-1, 1, 1)
-    high = magnitude.flatten(1).max(1).values.view(-1, 1, 1)
-    value = (magnitude - low) / (high - low).clamp_min(1e-12)
-    # HSV -> RGB with S = 1: channel n is V (1 - clip(min(k, 4 - k), 0, 1)), k = (n + H') mod 6
-    channels = []
-    for n in (5, 3, 1):
-        k = torch.remainder(n + hue, 6)
-        channels.append(value * (1 - torch.clamp(torch.minimum(k, 4 - k), 0, 1)))
-    return torch.stack(channels, dim=1)
+    results = {}
+    mask = data.valid & ~data.hood if exclude_hood else data.valid
+    for flow_name, flow in flows.items():
+        for depth_name, depth in depths.items():
+            speeds = []
+            for start in range(0, len(data), batch_size):
+                part = slice(start, start + batch_size)
+                speeds.append(geometric_speed(flow[part], 1.0 if depth is None else depth[part],
+                                              data.camera, data.fps, mask[part],
+                                              rotation=rotation, flow_quantile=flow_quantile))
+            speeds = torch.cat(speeds)
+            if depth is None:
+                speeds = speeds * fit_scale(speeds[train_idx], data.speed[train_idx])
+            results[(flow_name, depth_name)] = speeds
+    return results
+
+
+def disparity_scaled_rows(data, train_idx, flows: dict, depths: dict) -> dict:
+    """The speed paper's own method for every ``flow`` x ``depth`` (names -> tensors) of a
+    drive (``data`` as :func:`geometric_rows`'s): :func:`disparity_scaled_flow` on
+    ``valid & ~hood``, times one factor ``a`` fitted by least squares on ``train_idx``
+    (:func:`fit_scale`), ``speed = a mean||w|| / mean(1/Z)``. Returns
+    ``{(flow_name, depth_name): (N,) speeds}``."""
+    results, mask = {}, data.valid & ~data.hood
+    for flow_name, flow in flows.items():
+        for depth_name, depth in depths.items():
+            scaled = disparity_scaled_flow(flow, depth, mask)  # per item, so no batching
+            results[(flow_name, depth_name)] = scaled * fit_scale(scaled[train_idx],
+                                                                  data.speed[train_idx])
+    return results
 
 
 # ----------------------------------------------------------------------------- errors, timing
@@ -391,6 +413,12 @@ def speed_errors(predicted, target) -> dict[str, float]:
                          f"{predicted.numel()} and {target.numel()}")
     mse = float(((predicted - target) ** 2).mean())
     return {"mse": mse, "rmse": math.sqrt(mse), "rmse_mph": math.sqrt(mse) * MPH_PER_MS}
+
+
+SPEED_ERROR_COLUMNS = [("model", "model", ""), ("depth", "depth", ""),
+                       ("mse", "val MSE (m/s)^2", ".3f"), ("rmse_mph", "RMSE mph", ".2f")]
+"""The columns of a results table for :func:`course_lib.tables.format_table`: rows
+``{"model", "depth", **speed_errors(...)}``."""
 
 
 def time_stages(stages: dict[str, Callable[[], object]], repeats: int = 20,

@@ -8,7 +8,8 @@ call resumes from. In the class and full presets a finished run is cached under
 ``config.data_root() / "checkpoints"`` and reloaded instead of retrained; the cache key covers
 everything that changes the result (:mod:`course_lib.fingerprint`), ``COURSE_RETRAIN=1``
 forces training, and the tiny preset never caches, so the tests always train. Under
-``torchrun`` the same call trains data-parallel on every process (:mod:`course_lib.distributed`).
+``torchrun`` the same call trains data-parallel on every process, each loading its share of the
+loader's (global) batch (:mod:`course_lib.distributed`).
 
 A training step minimises what ``loss_fn(model, batch)`` returns: the function runs the model on
 the batch itself, so one loop serves classifiers, two-frame flow networks and multi-scale
@@ -62,6 +63,7 @@ import math
 import random
 import time
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
@@ -72,12 +74,12 @@ from tqdm.auto import tqdm
 
 from course_lib import config, distributed
 from course_lib.checkpoints import (CheckpointError, check_writable, checkpoint_path,
-                                    load_checkpoint, load_weights, save_checkpoint)
+                                    load_checkpoint, restore_weights, save_checkpoint)
 from course_lib.estimates import estimate_run
-from course_lib.fingerprint import describe, describe_loader, key_of
+from course_lib.fingerprint import code_digest, describe, describe_loader, key_of
 
-__all__ = ["EarlyStopping", "History", "TrainingDiverged", "evaluate", "fit", "planning",
-           "per_process_batch", "run_description", "steps_per_epoch", "training_loader"]
+__all__ = ["EarlyStopping", "History", "RunCache", "TrainingDiverged", "dry_run", "evaluate", "fit",
+           "run_description", "steps_per_epoch", "training_loader", "warmup_cosine"]
 
 LossFn = Callable[[torch.nn.Module, object], "torch.Tensor | dict[str, torch.Tensor]"]
 SCHEDULER_STEPS = ("batch", "epoch")
@@ -175,16 +177,16 @@ def run_description(name: str, model: torch.nn.Module, optimizer: torch.optim.Op
                     epochs: int, train_loader, val_loader, loss_fn: LossFn, *,
                     metrics=None, scheduler=None, scheduler_step: str = "batch",
                     scheduler_monitor: str = "val_loss", clip_grad_norm=None,
-                    early_stopping=None, max_steps=None, run_config=None,
-                    world_size: int = 1) -> dict:
+                    early_stopping=None, max_steps=None, run_config=None) -> dict:
     """Everything that changes the result of a run, as plain data (its hash keys the cache).
 
-    The model (architecture, initial weights, the source of its classes), the optimiser (class,
-    hyper-parameters, which parameters it trains), the loss and metric functions (source and
-    the values they read), the scheduler (class and settings, not its step counters), the
+    The code of this training loop (:func:`course_lib.fingerprint.code_digest` of this module
+    and what it imports), the model (architecture, initial weights, the code of its classes),
+    the optimiser (class, hyper-parameters, which parameters it trains), the loss and metric
+    functions (their code, what they call and the values they read), the scheduler (class and settings, not its step counters), the
     clipping, early stopping and step limits, the data
-    (:func:`course_lib.fingerprint.describe_loader`, with the *global* batch: per-process batch x
-    ``world_size``) and ``run_config``.
+    (:func:`course_lib.fingerprint.describe_loader`, with the global batch: the loader's
+    ``batch_size``) and ``run_config``.
     Not in the key: the device, the number of processes for the same global batch, the
     DataLoader's workers, and whether the best epoch is restored.
     """
@@ -198,44 +200,16 @@ def run_description(name: str, model: torch.nn.Module, optimizer: torch.optim.Op
                               "monitor": scheduler_monitor,
                               "settings": describe({k: v for k, v in vars(scheduler).items()
                                                     if k not in _VOLATILE_SCHEDULER_FIELDS})}
-    return {"name": name, "preset": config.preset(), "model": describe(model),
+    return {"name": name, "preset": config.preset(), "loop": code_digest(__name__),
+            "model": describe(model),
             "optimizer": {"class": describe(type(optimizer)), "groups": describe(groups)},
             "epochs": epochs, "max_steps": max_steps, "loss": describe(loss_fn),
             "metrics": describe(metrics or {}), "scheduler": scheduler_settings,
             "clip_grad_norm": describe(clip_grad_norm),
             "early_stopping": describe(early_stopping),
-            "train": describe_loader(train_loader, world_size),
+            "train": describe_loader(train_loader),
             "val": describe_loader(val_loader) if val_loader is not None else None,
             "extra": describe(run_config or {})}
-
-
-_plan: list[dict] | None = None  # set by planning(): fit lists its runs instead of training
-
-
-@contextmanager
-def planning() -> Iterator[list[dict]]:
-    """Inside this block :func:`fit` trains nothing: it lists the runs it would train.
-
-    Yields a list that fills with ``{"name", "path", "cached"}`` and the run's optimizer steps
-    and estimated seconds (:func:`course_lib.estimates.estimate_run`) per call of ``fit`` with
-    a checkpoint name (the cache key is computed in every preset). A finished cached run is
-    loaded as usual, so that runs built on it (a stacked network) get their true keys; a run
-    that is not cached returns an empty :class:`History` and leaves the model as it was.
-    ``python -m course_lib.experiments --list`` uses it.
-    """
-    global _plan
-    previous, _plan = _plan, []
-    try:
-        yield _plan
-    finally:
-        _plan = previous
-
-
-def _is_finished(path) -> bool:
-    try:
-        return path.is_file() and bool(load_checkpoint(path)["finished"])
-    except (CheckpointError, KeyError):
-        return False
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -251,18 +225,6 @@ def move_to(batch, device: torch.device):
     return batch
 
 
-def per_process_batch(global_batch: int, processes: int) -> int:
-    """The DataLoader batch of each of ``processes`` torchrun processes: ``global_batch / P``.
-
-    The cache key records the global batch (per-process batch x processes), so a run split
-    over P processes is the same run as on one. Raises when it does not split evenly.
-    """
-    if processes < 1 or global_batch % processes:
-        raise ValueError(f"the global batch {global_batch} does not split evenly over "
-                         f"{processes} processes")
-    return global_batch // processes
-
-
 def training_loader(dataset, batch_size: int, **options) -> DataLoader:
     """A shuffling DataLoader of a training set, with :func:`course_lib.config.loader_workers`
     worker processes (none in tiny and class, where the rendered samples are kept; several in
@@ -275,13 +237,43 @@ def training_loader(dataset, batch_size: int, **options) -> DataLoader:
 
 def steps_per_epoch(num_samples: int, global_batch: int, drop_last: bool = False) -> int:
     """Optimizer steps per epoch of ``num_samples`` at ``global_batch`` (all processes together):
-    ``ceil(N / B)``, or ``floor(N / B)`` with ``drop_last``.
+    ``ceil(N / B)``, or ``floor(N / B)`` with ``drop_last``: ``len(train_loader)`` of the loader
+    given to :func:`fit`.
 
     Under torchrun every process takes this many steps (its shard holds ``N / P`` samples in
     batches of ``B / P``), so a learning-rate schedule sized with it is the same on 1 or N
-    processes; ``len(train_loader)`` of a per-process loader is not.
+    processes.
     """
     return num_samples // global_batch if drop_last else math.ceil(num_samples / global_batch)
+
+
+def warmup_cosine(step: int, *, warmup: int, total: int, final: float,
+                  decay_start: int | None = None) -> float:
+    """The learning-rate factor of optimizer step ``step``: a linear warm-up from ``1 / warmup``
+    to 1 over the first ``warmup`` steps, then half a cosine from 1 down to ``final`` at step
+    ``total`` (and ``final`` after it),
+
+    .. math:: f(t) = \\min\\Big(1, \\frac{t + 1}{T_w}\\Big)
+              \\Big(f_T + (1 - f_T)\\,\\tfrac{1}{2}\\big(1 + \\cos \\pi p\\big)\\Big), \\qquad
+              p = \\min\\Big(1, \\frac{\\max(0,\\ t - t_0)}{T - t_0}\\Big),
+
+    with ``T_w = warmup`` (``0``: no warm-up), ``T = total``, ``f_T = final`` and the cosine
+    starting at ``t_0 = decay_start``, by default the end of the warm-up (``0`` starts it with
+    the ramp; ``T - t_0`` and ``T_w`` count as at least 1). ``final=1`` keeps the rate constant
+    after the warm-up. Every schedule of the course is one: notebook 03's warm-up (``final=1``),
+    the plain cosine of notebooks 04 and 06 (``warmup=0, final=0``), the warm-up then cosine of
+    notebooks 05 and 07. For ``LambdaLR``, as a ``functools.partial`` (which the cache key
+    describes by its function and arguments):
+
+    >>> from functools import partial
+    >>> schedule = partial(warmup_cosine, warmup=4, total=12, final=0.1)
+    >>> [round(schedule(step), 3) for step in (0, 1, 3, 8, 12, 20)]
+    [0.25, 0.5, 1.0, 0.55, 0.1, 0.1]
+    """
+    ramp = min(1.0, (step + 1) / max(1, warmup))
+    start = warmup if decay_start is None else decay_start
+    progress = min(1.0, max(0, step - start) / max(1, total - start))
+    return ramp * (final + (1 - final) * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
 def batch_size_of(batch) -> int:
@@ -399,7 +391,184 @@ def _first_non_finite(model: torch.nn.Module, ctx) -> str | None:
     return tensors[int(bad.nonzero()[0])][0]
 
 
+# ----------------------------------------------------------------------------- the run cache
+
+_planned_runs: ContextVar[list[dict] | None] = ContextVar("planned_runs", default=None)
+"""The list that :func:`dry_run` fills inside its block; ``None`` outside it (fit trains)."""
+
+
+@contextmanager
+def dry_run() -> Iterator[list[dict]]:
+    """Inside this block :func:`fit` trains nothing: it lists the runs it would train.
+
+    Yields a list that fills with ``{"name", "path", "cached"}`` and the run's optimizer steps
+    and estimated seconds (:func:`course_lib.estimates.estimate_run`) per call of ``fit`` with
+    a checkpoint name (the cache key is computed in every preset). A finished cached run is
+    loaded as usual, so that runs built on it (a stacked network) get their true keys; a run
+    that is not cached returns an empty :class:`History` and leaves the model as it was.
+    ``python -m course_lib.experiments --list`` uses it.
+    """
+    token = _planned_runs.set([])
+    try:
+        yield _planned_runs.get()
+    finally:
+        _planned_runs.reset(token)
+
+
+@dataclass
+class _RunState:
+    """What the loop carries from epoch to epoch, and a checkpoint saves: the history, the best
+    monitored value so far, that epoch's weights (when the best epoch is kept) and the number
+    of epochs since it."""
+
+    history: History = field(default_factory=History)
+    best_value: float | None = None
+    best_weights: dict | None = None
+    stale: int = 0
+
+    @property
+    def steps(self) -> int:
+        """Optimizer steps taken so far, over all epochs."""
+        return int(self.history["steps"][-1]) if "steps" in self.history else 0
+
+
+class RunCache:
+    """The checkpoint file of one named run: ``<name>-<preset>-<key>.pt`` in the cache folder.
+
+    The key is the hash of the run's :func:`run_description`. A finished run is loaded instead
+    of trained, an unfinished one resumes after its last saved epoch, every epoch is saved
+    (atomically, by the main process only: ``writes``) and a run that diverged is removed.
+    """
+
+    def __init__(self, name: str, description: dict, *, writes: bool, talk: bool):
+        self.name, self.path = name, checkpoint_path(name, key_of(description))
+        self.writes, self.talk = writes, talk
+
+    @staticmethod
+    def wanted(name: str | None, use_cache: bool | None) -> bool:
+        """Whether :func:`fit` caches a run: it has a name, and caching is on (the class and
+        full presets, or ``use_cache=True``) or :func:`dry_run` asks for its key."""
+        if name is None:
+            return False
+        caching = config.uses_checkpoint_cache() if use_cache is None else use_cache
+        return caching or _planned_runs.get() is not None
+
+    @property
+    def dry_running(self) -> bool:
+        """Inside a :func:`dry_run` block: the run is listed, not trained."""
+        return _planned_runs.get() is not None
+
+    def add_to_plan(self, estimate: dict) -> bool:
+        """List the run in :func:`dry_run`'s plan, with ``estimate`` (its steps and time);
+        whether it is cached (then ``fit`` loads it)."""
+        cached = self._is_finished()
+        _planned_runs.get().append({"name": self.name, "path": self.path, "cached": cached,
+                                    **estimate})
+        return cached
+
+    def _is_finished(self) -> bool:
+        """Whether the file holds a finished run (a damaged file holds none)."""
+        try:
+            return self.path.is_file() and bool(load_checkpoint(self.path)["finished"])
+        except (CheckpointError, KeyError):
+            return False
+
+    def saved(self) -> dict | None:
+        """The saved checkpoint to go on from, or ``None`` to train from the start (no file yet,
+        or ``COURSE_RETRAIN=1``, said). First checks that the folder is writable
+        (``PermissionError``): the run is going to be saved there."""
+        check_writable(self.path.parent)
+        if not self.path.is_file():
+            return None
+        if config.retrain_requested():
+            if self.talk:
+                print(f"COURSE_RETRAIN is set: training {self.name!r} again.")
+            return None
+        return load_checkpoint(self.path)
+
+    def load_finished(self, saved: dict, model: torch.nn.Module, restore_best: bool) -> History:
+        """A finished run: its weights (the best epoch's, with ``restore_best``) in ``model``,
+        in eval mode; its history, marked ``from_cache``."""
+        history = History.from_state(saved["history"])
+        chosen = saved["best_model"] if restore_best and saved["best_model"] else None
+        restore_weights(model, chosen or saved["model"], self.path)
+        history.weights_epoch = history.best_epoch if chosen else history.epochs_run
+        model.eval()
+        history.from_cache = True
+        if self.talk:
+            print(f"Loaded the trained run {self.name!r} from {self.path} "
+                  f"({history.epochs_run} epochs, {history.seconds:.0f} s of training); "
+                  "set COURSE_RETRAIN=1 to train again.")
+        return history
+
+    def resume(self, saved: dict, model: torch.nn.Module, optimizer, scheduler,
+               train_loader) -> _RunState:
+        """An unfinished run: the model, the optimizer, the scheduler and every random generator
+        as they were after its last saved epoch; the loop's state then."""
+        state = _RunState(History.from_state(saved["history"]), saved["best_value"],
+                          saved["best_model"], saved["stale"])
+        restore_weights(model, saved["model"], self.path)
+        optimizer.load_state_dict(saved["optimizer"])
+        if scheduler is not None and saved["scheduler"] is not None:
+            scheduler.load_state_dict(saved["scheduler"])
+        _set_rng_state(saved["rng"], train_loader)
+        if self.talk:
+            print(f"Resuming {self.name!r} after epoch {state.history.epochs_run} from "
+                  f"{self.path}.")
+        return state
+
+    def save(self, loop: _Loop, state: _RunState, train_loader, finished: bool) -> None:
+        """The run after an epoch: everything that :meth:`resume` or :meth:`load_finished`
+        needs."""
+        if not self.writes:
+            return
+        scheduler = loop.scheduler
+        save_checkpoint(self.path, {
+            "model": loop.model.state_dict(), "optimizer": loop.optimizer.state_dict(),
+            "scheduler": scheduler.state_dict() if scheduler is not None else None,
+            "history": state.history.state(), "best_value": state.best_value,
+            "best_model": state.best_weights, "stale": state.stale,
+            "rng": _rng_state(train_loader), "finished": finished,
+        })
+
+    def discard(self) -> None:
+        """Remove the file of a run that diverged: nothing of it is kept."""
+        if self.writes:
+            self.path.unlink(missing_ok=True)
+
+
 # ----------------------------------------------------------------------------- the loop
+
+@dataclass
+class _Loop:
+    """One call of :func:`fit`, its arguments resolved: what every epoch reads."""
+
+    model: torch.nn.Module
+    loss_fn: LossFn
+    optimizer: torch.optim.Optimizer
+    scheduler: object
+    scheduler_step: str              # "batch" or "epoch"
+    scheduler_monitor: str
+    clip_grad_norm: float | None
+    max_steps: int | None
+    metrics: dict[str, Callable] | None
+    epochs: int
+    stopper: EarlyStopping
+    selects_best: bool               # a validation set or early stopping picks the best epoch
+    ctx: distributed.Context
+    device: torch.device
+    talk: bool                       # progress bars and messages (the main process only)
+
+    @property
+    def plateau(self) -> bool:
+        """A ``ReduceLROnPlateau`` scheduler: stepped every epoch on a history column."""
+        return isinstance(self.scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau)
+
+    @property
+    def monitored(self) -> str:
+        """The history column whose best value picks the best epoch."""
+        return self.stopper.monitor if self.selects_best else "train_loss"
+
 
 def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
         optimizer: torch.optim.Optimizer, epochs: int, *,
@@ -412,8 +581,9 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
     """Train ``model`` for up to ``epochs`` epochs and return its :class:`History`.
 
     Args:
-        train_loader: what one epoch iterates (a DataLoader; under torchrun it must be one,
-            and its ``batch_size`` is per process).
+        train_loader: what one epoch iterates; its ``batch_size`` is the global batch (under
+            torchrun it must be a DataLoader; each of the P processes loads ``batch_size / P``
+            samples a step, ``ValueError`` when P does not divide it).
         val_loader: evaluated after every epoch, or ``None`` for no validation (then the model
             keeps its last weights and nothing is restored).
         loss_fn: ``loss_fn(model, batch) -> loss`` or ``-> {"loss": loss, name: metric}``;
@@ -424,20 +594,19 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
         metrics: ``{name: fn(model, batch) -> scalar}`` evaluated on ``val_loader`` after every
             epoch and recorded as ``"val_<name>"`` (each runs the model again: returning a dict
             from ``loss_fn`` is cheaper).
-        scheduler: a learning-rate scheduler. ``scheduler_step="batch"`` (the default) steps it
-            after every optimizer step (warm-up, cosine over steps); ``"epoch"`` after every
-            epoch. ``ReduceLROnPlateau`` steps every epoch on ``scheduler_monitor``
-            (a history column, ``"val_loss"`` by default).
+        scheduler: a learning-rate scheduler, stepped after every optimizer step
+            (``scheduler_step="batch"``, the default: warm-up, cosine over steps) or every epoch
+            (``"epoch"``; ``ReduceLROnPlateau``, on the history column ``scheduler_monitor``).
         clip_grad_norm: clip the global gradient norm to this value before each step.
         early_stopping: an :class:`EarlyStopping`; without it every epoch runs and the best
             epoch is chosen by ``val_loss``.
         restore_best: load the best epoch's weights at the end (announced when it is not the
             last epoch); ``False`` keeps the last epoch's weights.
-        max_steps: stop after this many optimizer steps in all (mid-epoch; that epoch is then
-            validated and is the last).
+        max_steps: stop after this many optimizer steps in all (mid-epoch, then validated).
         checkpoint: a run name. When caching is on (class and full presets, or
             ``use_cache=True``) the run is saved after every epoch under the data root,
-            resumed if interrupted, and reloaded without training once finished.
+            resumed if interrupted, and reloaded without training once finished
+            (:class:`RunCache`).
         run_config: extra settings that also key the cache (anything the key cannot see).
         device: defaults to :func:`course_lib.config.device`.
         progress: show progress bars and the closing summary.
@@ -448,6 +617,45 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
         PermissionError: caching is on and the checkpoint folder is not writable.
         CheckpointError: a cached file is damaged or does not fit the model.
     """
+    scheduler_step = _checked_settings(epochs, max_steps, scheduler, scheduler_step, val_loader,
+                                       early_stopping)
+    ctx, device = distributed.context(config.device() if device is None else torch.device(device))
+    distributed.check_training_loader(train_loader, ctx)
+    model.to(device)
+    loop = _Loop(model, loss_fn, optimizer, scheduler, scheduler_step, scheduler_monitor,
+                 clip_grad_norm, max_steps, metrics, epochs,
+                 stopper=early_stopping or EarlyStopping(patience=epochs + 1),
+                 selects_best=val_loader is not None or early_stopping is not None,
+                 ctx=ctx, device=device, talk=progress and ctx.is_main)
+    state, cache = _RunState(), None
+    if RunCache.wanted(checkpoint, use_cache):
+        cache = RunCache(checkpoint, run_description(
+            checkpoint, model, optimizer, epochs, train_loader, val_loader, loss_fn,
+            metrics=metrics, scheduler=scheduler, scheduler_step=scheduler_step,
+            scheduler_monitor=scheduler_monitor, clip_grad_norm=clip_grad_norm,
+            early_stopping=early_stopping, max_steps=max_steps, run_config=run_config),
+            writes=ctx.is_main, talk=loop.talk)
+        if cache.dry_running and not cache.add_to_plan(estimate_run(
+                model, optimizer, loss_fn, train_loader, epochs, max_steps, device)):
+            return History(stop_reason="not trained (dry run)")
+        saved = cache.saved()
+        if saved is not None and saved["finished"]:
+            return cache.load_finished(saved, model, restore_best)
+        if saved is not None:
+            state = cache.resume(saved, model, optimizer, scheduler, train_loader)
+    try:
+        _train_epochs(loop, train_loader, val_loader, state, cache, checkpoint or "training")
+    except TrainingDiverged:
+        if cache is not None:
+            cache.discard()
+        raise
+    return _finish(loop, state, restore_best)
+
+
+def _checked_settings(epochs, max_steps, scheduler, scheduler_step, val_loader,
+                      early_stopping) -> str:
+    """Refuse settings that cannot run; the scheduler's step, by default ``"epoch"`` for
+    ``ReduceLROnPlateau`` and ``"batch"`` for any other."""
     if epochs < 1:
         raise ValueError(f"epochs must be at least 1, got {epochs}")
     if max_steps is not None and max_steps < 1:
@@ -461,173 +669,161 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
             early_stopping.monitor.startswith("val_"):
         raise ValueError(f"early stopping monitors {early_stopping.monitor!r}, but there is no "
                          "val_loader; monitor 'train_loss' or give a val_loader")
-    device = torch.device(device) if device is not None else config.device()
-    ctx, device = distributed.context(device)
-    talk = progress and ctx.is_main
-    model.to(device)
-    stopper = early_stopping or EarlyStopping(patience=epochs + 1)
-    selects_best = val_loader is not None or early_stopping is not None
-    caching = checkpoint is not None and (config.uses_checkpoint_cache() if use_cache is None
-                                          else use_cache)
-    caching = caching or (checkpoint is not None and _plan is not None)
-    path = None
-    history, best_value, best_state, stale = History(), None, None, 0
-    if caching:
-        description = run_description(
-            checkpoint, model, optimizer, epochs, train_loader, val_loader, loss_fn,
-            metrics=metrics, scheduler=scheduler, scheduler_step=scheduler_step,
-            scheduler_monitor=scheduler_monitor, clip_grad_norm=clip_grad_norm,
-            early_stopping=early_stopping, max_steps=max_steps, run_config=run_config,
-            world_size=ctx.world_size)
-        path = checkpoint_path(checkpoint, key_of(description))
-        if _plan is not None:
-            _plan.append({"name": checkpoint, "path": path, "cached": _is_finished(path),
-                          **estimate_run(model, optimizer, loss_fn, train_loader, epochs,
-                                         max_steps, device)})
-            if not _plan[-1]["cached"]:
-                return History(stop_reason="not trained (planning)")
-        check_writable(path.parent)
-        if path.is_file() and config.retrain_requested():
-            if talk:
-                print(f"COURSE_RETRAIN is set: training {checkpoint!r} again.")
-        elif path.is_file():
-            state = load_checkpoint(path)
-            history = History.from_state(state["history"])
-            if state["finished"]:
-                chosen = state["best_model"] if restore_best and state["best_model"] else None
-                load_weights(model, chosen or state["model"], path)
-                history.weights_epoch = history.best_epoch if chosen else history.epochs_run
-                model.eval()
-                history.from_cache = True
-                if talk:
-                    print(f"Loaded the trained run {checkpoint!r} from {path} "
-                          f"({history.epochs_run} epochs, {history.seconds:.0f} s of training); "
-                          "set COURSE_RETRAIN=1 to train again.")
-                return history
-            load_weights(model, state["model"], path)
-            optimizer.load_state_dict(state["optimizer"])
-            if scheduler is not None and state["scheduler"] is not None:
-                scheduler.load_state_dict(state["scheduler"])
-            best_value, best_state, stale = state["best_value"], state["best_model"], state["stale"]
-            _set_rng_state(state["rng"], train_loader)
-            if talk:
-                print(f"Resuming {checkpoint!r} after epoch {history.epochs_run} from {path}.")
+    return scheduler_step
 
-    trained = distributed.wrap_model(model, ctx, device)
-    train_data = distributed.shard_for_training(train_loader, ctx, device)
-    val_data = distributed.shard_for_evaluation(val_loader, ctx)
 
-    def diverged(message: str):
-        if path is not None and ctx.is_main:
-            path.unlink(missing_ok=True)  # an unfinished run that diverged: nothing is kept
-        return TrainingDiverged(
-            f"{message}; training stopped and no weights were saved. Try a lower learning "
-            "rate, a learning-rate warm-up, gradient clipping (fit(..., clip_grad_norm=1.0)) "
-            "or normalised inputs.")
+def _diverged(message: str) -> TrainingDiverged:
+    """The error that stops a run whose numbers became NaN or infinite, with what to try."""
+    return TrainingDiverged(
+        f"{message}; training stopped and no weights were saved. Try a lower learning "
+        "rate, a learning-rate warm-up, gradient clipping (fit(..., clip_grad_norm=1.0)) "
+        "or normalised inputs.")
 
-    start_epoch = history.epochs_run + 1
-    global_step = int(history["steps"][-1]) if "steps" in history else 0
-    epoch_bar = tqdm(total=epochs, initial=start_epoch - 1, desc=checkpoint or "training",
-                     unit="epoch", disable=not talk)
-    for epoch in range(start_epoch, epochs + 1):
+
+def _train_epochs(loop: _Loop, train_loader, val_loader, state: _RunState,
+                  cache: RunCache | None, name: str) -> None:
+    """The epochs after the last one in ``state``, until ``loop.epochs`` or a stop: train
+    (:func:`_train_epoch`), validate (:func:`_validate`), keep the best epoch, save."""
+    trained = distributed.wrap_model(loop.model, loop.ctx, loop.device)
+    train_data = distributed.shard_for_training(train_loader, loop.ctx, loop.device)
+    val_data = distributed.shard_for_evaluation(val_loader, loop.ctx)
+    history = state.history
+    epoch_bar = tqdm(total=loop.epochs, initial=history.epochs_run, desc=name, unit="epoch",
+                     disable=not loop.talk)
+    for epoch in range(history.epochs_run + 1, loop.epochs + 1):
         started = time.perf_counter()
-        trained.train()
-        if hasattr(getattr(train_data, "sampler", None), "set_epoch"):
-            train_data.sampler.set_epoch(epoch)
-        sums = _Sums()
-        step_bar = tqdm(train_data, desc=f"epoch {epoch}", leave=False, unit="batch",
-                        disable=not talk)
-        for step, batch in enumerate(step_bar, start=1):
-            batch = move_to(batch, device)
-            values = _as_dict(loss_fn(trained, batch), "loss_fn")
-            loss = values["loss"]
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            parameters = [p for p in model.parameters() if p.grad is not None]
-            norm = (torch.nn.utils.clip_grad_norm_(parameters, clip_grad_norm or float("inf"))
-                    if parameters else torch.zeros((), device=device))
-            loss_ok, grad_ok = _step_is_finite(loss, norm, ctx)
-            if not (loss_ok and grad_ok):
-                what = "training loss" if not loss_ok else "gradient norm"
-                raise diverged(
-                    f"the {what} became NaN or infinite at epoch {epoch}, step {step} "
-                    f"(optimizer step {global_step + 1})") from None
-            optimizer.step()
-            global_step += 1
-            if scheduler is not None and scheduler_step == "batch":
-                scheduler.step()
-            sums.add(values, batch_size_of(batch))
-            if talk and step % _BAR_REFRESH_STEPS == 0:
-                step_bar.set_postfix(loss=f"{sums.totals['loss'].item() / sums.count:.4g}")
-            if max_steps is not None and global_step >= max_steps:
-                break
-        step_bar.close()
-        record = {"epoch": epoch, "steps": global_step}
-        record.update({f"train_{name}": value for name, value in sums.means(ctx, device).items()})
-        broken = _first_non_finite(model, ctx)
+        record = _train_epoch(loop, trained, train_data, epoch, state.steps)
+        broken = _first_non_finite(loop.model, loop.ctx)
         if broken is not None:
-            raise diverged(f"{broken!r} holds NaN or infinite values after epoch {epoch}")
+            raise _diverged(f"{broken!r} holds NaN or infinite values after epoch {epoch}")
         if val_data is not None:
-            with torch.no_grad():
-                model.eval()
-                validation = _evaluate_sums(model, val_data, loss_fn, metrics, device)
-                model.train()
-            record.update({f"val_{name}": value
-                           for name, value in validation.means(ctx, device).items()})
-            if not np.isfinite(record["val_loss"]):
-                raise diverged(f"the validation loss became {record['val_loss']} after epoch "
-                               f"{epoch}")
-        monitored = stopper.monitor if selects_best else "train_loss"
-        for column in {monitored, scheduler_monitor if plateau else monitored}:
-            if column not in record:
-                raise KeyError(f"{column!r} is monitored, but the history only has "
-                               f"{sorted(record)}")
-        if plateau:
-            scheduler.step(record[scheduler_monitor])
-        elif scheduler is not None and scheduler_step == "epoch":
-            scheduler.step()
-        record["lr"] = optimizer.param_groups[0]["lr"]  # the rate the next step will use
+            record.update(_validate(loop, val_data, epoch))
+        _step_epoch_scheduler(loop, record)
         history.append(record)
         history.seconds += time.perf_counter() - started
-        if not selects_best or stopper.improves(record[monitored], best_value):
-            best_value, stale, history.best_epoch = record[monitored], 0, epoch
-            best_state = copy.deepcopy(model.state_dict()) if selects_best else None
-        else:
-            stale += 1
+        _keep_if_best(loop, state, record, epoch)
         epoch_bar.update(1)
         epoch_bar.set_postfix({k: f"{record[k]:.4g}" for k in ("train_loss", "val_loss")
                                if k in record})
-        reached_steps = max_steps is not None and global_step >= max_steps
-        finished = stale >= stopper.patience or epoch == epochs or reached_steps
-        if stale >= stopper.patience:
-            history.stop_reason = (f"early stop after epoch {epoch}: {stopper.monitor} did not "
-                                   f"improve by more than {stopper.min_delta} for "
-                                   f"{stopper.patience} epochs")
-        elif reached_steps:
-            history.stop_reason = f"reached max_steps={max_steps} in epoch {epoch}"
-        elif finished:
-            history.stop_reason = f"ran all {epochs} epochs"
-        if caching and ctx.is_main:
-            save_checkpoint(path, {
-                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict() if scheduler is not None else None,
-                "history": history.state(), "best_value": best_value, "best_model": best_state,
-                "stale": stale, "rng": _rng_state(train_loader), "finished": finished,
-            })
-        distributed.barrier(ctx)
-        if finished:
+        stop_reason = _stop_reason(loop, state.stale, epoch, record["steps"])
+        if stop_reason:
+            history.stop_reason = stop_reason
+        if cache is not None:
+            cache.save(loop, state, train_loader, finished=bool(stop_reason))
+        distributed.barrier(loop.ctx)
+        if stop_reason:
             break
     epoch_bar.close()
+
+
+def _train_epoch(loop: _Loop, trained: torch.nn.Module, data, epoch: int,
+                 steps: int) -> dict[str, float]:
+    """One epoch of optimizer steps, one per batch of ``data``, after ``steps`` steps in all.
+
+    Each step minimises ``loss_fn(trained, batch)`` (``trained`` is the model, wrapped in DDP
+    under torchrun), clipped to ``clip_grad_norm``, and first checks that the loss and the
+    gradient norm are finite on every process (:class:`TrainingDiverged` names the epoch and
+    step). Returns the epoch's record: ``epoch``, ``steps`` (in all, after it) and the
+    sample-weighted means ``train_<name>`` of what ``loss_fn`` returned.
+    """
+    trained.train()
+    if hasattr(getattr(data, "sampler", None), "set_epoch"):
+        data.sampler.set_epoch(epoch)
+    sums = _Sums()
+    step_bar = tqdm(data, desc=f"epoch {epoch}", leave=False, unit="batch", disable=not loop.talk)
+    for step, batch in enumerate(step_bar, start=1):
+        batch = move_to(batch, loop.device)
+        values = _as_dict(loop.loss_fn(trained, batch), "loss_fn")
+        loss = values["loss"]
+        loop.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        parameters = [p for p in loop.model.parameters() if p.grad is not None]
+        norm = (torch.nn.utils.clip_grad_norm_(parameters, loop.clip_grad_norm or float("inf"))
+                if parameters else torch.zeros((), device=loop.device))
+        loss_ok, grad_ok = _step_is_finite(loss, norm, loop.ctx)
+        if not (loss_ok and grad_ok):
+            what = "training loss" if not loss_ok else "gradient norm"
+            raise _diverged(f"the {what} became NaN or infinite at epoch {epoch}, step {step} "
+                            f"(optimizer step {steps + 1})")
+        loop.optimizer.step()
+        steps += 1
+        if loop.scheduler is not None and loop.scheduler_step == "batch":
+            loop.scheduler.step()
+        sums.add(values, batch_size_of(batch))
+        if loop.talk and step % _BAR_REFRESH_STEPS == 0:
+            step_bar.set_postfix(loss=f"{sums.totals['loss'].item() / sums.count:.4g}")
+        if loop.max_steps is not None and steps >= loop.max_steps:
+            break
+    step_bar.close()
+    means = sums.means(loop.ctx, loop.device)
+    return {"epoch": epoch, "steps": steps, **{f"train_{name}": v for name, v in means.items()}}
+
+
+def _validate(loop: _Loop, data, epoch: int) -> dict[str, float]:
+    """``val_<name>``: the sample-weighted means of ``loss_fn`` and the metrics over ``data``
+    (all processes together), in eval mode without gradients; :class:`TrainingDiverged` when
+    the validation loss is not finite."""
+    with torch.no_grad():
+        loop.model.eval()
+        sums = _evaluate_sums(loop.model, data, loop.loss_fn, loop.metrics, loop.device)
+        loop.model.train()
+    record = {f"val_{name}": value for name, value in sums.means(loop.ctx, loop.device).items()}
+    if not np.isfinite(record["val_loss"]):
+        raise _diverged(f"the validation loss became {record['val_loss']} after epoch {epoch}")
+    return record
+
+
+def _step_epoch_scheduler(loop: _Loop, record: dict[str, float]) -> None:
+    """After an epoch: step an epoch scheduler (``ReduceLROnPlateau`` on its monitored column)
+    and record as ``lr`` the rate the next step will use. Refuses a monitored column that the
+    record lacks."""
+    for column in {loop.monitored, loop.scheduler_monitor if loop.plateau else loop.monitored}:
+        if column not in record:
+            raise KeyError(f"{column!r} is monitored, but the history only has "
+                           f"{sorted(record)}")
+    if loop.plateau:
+        loop.scheduler.step(record[loop.scheduler_monitor])
+    elif loop.scheduler is not None and loop.scheduler_step == "epoch":
+        loop.scheduler.step()
+    record["lr"] = loop.optimizer.param_groups[0]["lr"]
+
+
+def _keep_if_best(loop: _Loop, state: _RunState, record: dict[str, float], epoch: int) -> None:
+    """Make ``epoch`` the best (its value and, when the loop selects the best epoch, a copy of
+    its weights) if it improves on the best monitored value, else count it as stale."""
+    value = record[loop.monitored]
+    if not loop.selects_best or loop.stopper.improves(value, state.best_value):
+        state.best_value, state.stale, state.history.best_epoch = value, 0, epoch
+        state.best_weights = copy.deepcopy(loop.model.state_dict()) if loop.selects_best else None
+    else:
+        state.stale += 1
+
+
+def _stop_reason(loop: _Loop, stale: int, epoch: int, steps: int) -> str:
+    """Why the run ends after ``epoch`` (early stop, ``max_steps``, the last epoch), or ``""``."""
+    stopper = loop.stopper
+    if stale >= stopper.patience:
+        return (f"early stop after epoch {epoch}: {stopper.monitor} did not improve by more "
+                f"than {stopper.min_delta} for {stopper.patience} epochs")
+    if loop.max_steps is not None and steps >= loop.max_steps:
+        return f"reached max_steps={loop.max_steps} in epoch {epoch}"
+    return f"ran all {loop.epochs} epochs" if epoch == loop.epochs else ""
+
+
+def _finish(loop: _Loop, state: _RunState, restore_best: bool) -> History:
+    """The model in eval mode, with the best epoch's weights when ``restore_best`` and the best
+    is not the last epoch (announced); the history, with the epoch whose weights it holds."""
+    history = state.history
     last_epoch = history.epochs_run
     history.weights_epoch = last_epoch
-    if restore_best and best_state is not None and history.best_epoch != last_epoch:
-        model.load_state_dict(best_state)
+    if restore_best and state.best_weights is not None and history.best_epoch != last_epoch:
+        loop.model.load_state_dict(state.best_weights)
         history.weights_epoch = history.best_epoch
-    model.eval()
-    if talk:
+    loop.model.eval()
+    if loop.talk:
         print(f"{history.stop_reason}; {history.seconds:.1f} s.")
         if history.weights_epoch != last_epoch:
             print(f"Restored the weights of epoch {history.best_epoch}, the best "
-                  f"({stopper.monitor} = {best_value:.4g}); pass restore_best=False to keep "
-                  f"epoch {last_epoch}'s.")
+                  f"({loop.stopper.monitor} = {state.best_value:.4g}); pass restore_best=False "
+                  f"to keep epoch {last_epoch}'s.")
     return history

@@ -73,12 +73,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from course_lib.conventions import LUMA_WEIGHTS
+from course_lib.conventions import LUMA_WEIGHTS, NVIDIA_INPUT_SIZE
 from course_lib.geometry import backward_warp, pixel_grid
 
 __all__ = ["IMAGE_KEYS", "FLOW_KEYS", "DISPARITY_KEYS", "DEPTH_KEYS", "MASK_KEYS", "CAMERA_KEYS",
            "GLOBAL_KEYS", "KNOWN_KEYS", "INTRINSICS", "STEREO_KEYS", "IMAGENET_MEAN",
-           "IMAGENET_STD", "hflip", "crop", "resize", "rotate", "grayscale", "adjust_brightness",
+           "IMAGENET_STD", "hflip", "crop", "resize", "rotate", "random_batch_crop",
+           "random_batch_flip", "grayscale", "adjust_brightness",
            "normalize", "HorizontalFlip", "Grayscale", "Normalize", "Resize", "RandomCrop",
            "RandomRotation", "RandomBrightness", "RandomApply", "Compose", "depth_paper_recipe"]
 
@@ -343,6 +344,33 @@ def rotate(sample: dict, angle_deg: float) -> dict:
     return out
 
 
+# ----------------------------------------------------------------------------- batches in a loss
+# A loss given to ``course_lib.train.fit`` may augment the collated batch ``(B, ..., H, W)``
+# itself. Its random numbers then come from torch's global generator, which ``fit`` seeds and
+# saves with every checkpoint, so a resumed run draws what an uninterrupted one draws.
+
+def random_batch_crop(batch: dict, size: tuple[int, int]) -> dict:
+    """:func:`crop` of one random window ``size = (h, w)`` of every entry of a batch:
+    ``top`` uniform in ``0 ... H - h``, then ``left`` in ``0 ... W - w`` (torch's generator)."""
+    height, width = _frame_size(batch, "random_batch_crop")
+    top = int(torch.randint(0, height - size[0] + 1, ()))
+    left = int(torch.randint(0, width - size[1] + 1, ()))
+    return crop(batch, top, left, size[0], size[1])
+
+
+def random_batch_flip(batch: dict) -> dict:
+    """:func:`hflip` of a whole batch with probability 1/2 (one ``torch.rand`` draw: the batch
+    is mirrored when it is at least 0.5). Like :func:`hflip` it raises on stereo samples,
+    whether or not this draw mirrors: pass the left frames of a scene-flow batch as a flow
+    sample (``image1``, ``image2``, ``flow``)."""
+    _frame_size(batch, "random_batch_flip")
+    _reject_stereo(batch, "random_batch_flip", "mirroring turns the left view into a right "
+                   "view; pass the frames of one camera as image1, image2")
+    if bool(torch.rand(()) < 0.5):
+        return batch
+    return hflip(batch)
+
+
 # ----------------------------------------------------------------------------- photometry
 
 def grayscale(sample: dict) -> dict:
@@ -537,8 +565,6 @@ def depth_paper_recipe(seed: int | None = None) -> Compose:
 # The preprocessing of the dashcam speed paper (Northeastern, 2020, comma.ai speed challenge):
 # cut the rows of the hood and of the sky, resize to the NVIDIA net's 66 x 220, and brighten or
 # darken both frames by one random factor.
-
-NVIDIA_INPUT_SIZE = (66, 220)  # (H, W) of the NVIDIA end-to-end driving net's input
 
 
 class CropRows:

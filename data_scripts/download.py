@@ -46,6 +46,7 @@ from pathlib import Path, PurePosixPath
 from tqdm import tqdm
 
 from course_lib import config, io
+from course_lib.datasets import formats
 
 CHUNK = 1 << 20
 TIMEOUT_S = 60
@@ -116,7 +117,7 @@ DATASETS = {
         (Remote("http://horatio.cs.nyu.edu/mit/silberman/nyu_depth_v2/nyu_depth_v2_labeled.mat",
                 "nyu_depth_v2/nyu_depth_v2_labeled.mat", kind="nyu_labeled"),
          Remote("http://horatio.cs.nyu.edu/mit/silberman/indoor_seg_sup/splits.mat",
-                "nyu_depth_v2/splits.mat", size=2626, sha256=io.NYU_SPLITS_SHA256,
+                "nyu_depth_v2/splits.mat", size=2626, sha256=formats.NYU_SPLITS_SHA256,
                 kind="nyu_splits")),
         "https://cs.nyu.edu/~silberman/datasets/nyu_depth_v2.html"),
     "comma": Dataset(
@@ -267,7 +268,7 @@ def _check_mp4(path: Path, remote: Remote) -> None:
 
 
 def _check_chairs_split(path: Path, remote: Remote) -> None:
-    count = len(io.read_chairs_split(path))
+    count = len(formats.read_chairs_split(path))
     if remote.lines is not None and count != remote.lines:
         raise DownloadError(f"{path}: {count} labels, expected {remote.lines} (one per pair)")
 
@@ -275,9 +276,9 @@ def _check_chairs_split(path: Path, remote: Remote) -> None:
 FORMAT_CHECKS = {
     "zip": _check_zip,
     "mp4": _check_mp4,
-    "nyu_labeled": lambda path, remote: io.count_nyu_samples(path),
-    "nyu_splits": lambda path, remote: io.read_nyu_splits(path, sha256=remote.sha256),
-    "speed_labels": lambda path, remote: io.read_speed_labels(path),
+    "nyu_labeled": lambda path, remote: formats.count_nyu_samples(path),
+    "nyu_splits": lambda path, remote: formats.read_nyu_splits(path, sha256=remote.sha256),
+    "speed_labels": lambda path, remote: formats.read_speed_labels(path),
     "chairs_split": _check_chairs_split,
     "file": lambda path, remote: None,
 }

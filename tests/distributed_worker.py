@@ -39,11 +39,12 @@ def flow_mse(model, batch):
     return (error ** 2).mean()
 
 
-def train(per_process_batch, loss_fn=flow_mse, **options):
+def train(global_batch, loss_fn=flow_mse, **options):
+    """``fit`` on a loader of ``global_batch``: under torchrun each process loads its share."""
     config.seed_everything(0)
     model = TinyFlow()
     loader = DataLoader(FlyingShapes(SAMPLES, size=(16, 16), seed=1),
-                        batch_size=per_process_batch, shuffle=False)
+                        batch_size=global_batch, shuffle=False)
     history = fit(model, loader, None, loss_fn, torch.optim.SGD(model.parameters(), lr=0.05),
                   EPOCHS, device="cpu", progress=False, **options)
     return model, history
@@ -77,18 +78,17 @@ def save(out, name, model, history):
 
 
 def main(out):
-    per_process = GLOBAL_BATCH // int(os.environ.get("WORLD_SIZE", "1"))
-    save(out, "ddp", *train(per_process, checkpoint="ddp", use_cache=True))
+    save(out, "ddp", *train(GLOBAL_BATCH, checkpoint="ddp", use_cache=True))
     try:  # 2 steps per epoch: the Ctrl-C falls in epoch 2, after epoch 1 was saved
         with CtrlCAtStep(4):
-            train(per_process, checkpoint="resumed", use_cache=True)
+            train(GLOBAL_BATCH, checkpoint="resumed", use_cache=True)
     except KeyboardInterrupt:
         pass
     else:
         raise AssertionError("the interruption did not happen")
-    save(out, "resumed", *train(per_process, checkpoint="resumed", use_cache=True))
+    save(out, "resumed", *train(GLOBAL_BATCH, checkpoint="resumed", use_cache=True))
     try:
-        train(per_process, loss_fn=nan_on_rank_1_at_step_3)
+        train(GLOBAL_BATCH, loss_fn=nan_on_rank_1_at_step_3)
     except TrainingDiverged as stop:
         (Path(out) / f"diverged-rank{os.environ.get('RANK', '0')}.txt").write_text(str(stop))
 

@@ -7,7 +7,8 @@ the left view to the right one. Pixels whose match leaves the frame are marked i
 datasets do. NYU Depth v2's rooms are rendered by ``IndoorScenes`` and stored like MATLAB v7.3.
 
 Used by ``test_notebooks_real_data.py`` (notebooks 03, 04 and 05 on these folders) and
-written under a data root as ``python data_scripts/download.py`` would install them.
+written under a data root as ``python data_scripts/download.py`` would install them; the file
+tests use :func:`write_nyu_mat` alone.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from skimage import data as skimage_data
 from skimage.transform import resize
 
 from course_lib import io
-from course_lib.datasets import IndoorScenes
+from course_lib.datasets import IndoorScenes, formats
 
 PHOTOS = ("astronaut", "chelsea", "coffee", "rocket")
 
@@ -88,11 +89,20 @@ def write_kitti(root, motions=((5, 0, 6), (-3, 1, 4))) -> None:
                                     ("image_3", 10, right1), ("image_3", 11, right2)):
             io.write_image(training / folder / f"{stem}_{time}.png", image)
         flow = np.broadcast_to(np.float32([dx, dy]), (*size, 2))
-        io.write_kitti_flow(training / "flow_occ" / f"{stem}_10.png", flow, sparse & flow_inside)
+        formats.write_kitti_flow(training / "flow_occ" / f"{stem}_10.png", flow,
+                                 sparse & flow_inside)
         disparity = np.full(size, float(d), np.float32)
         for folder in ("disp_occ_0", "disp_occ_1"):
-            io.write_kitti_disparity(training / folder / f"{stem}_10.png", disparity,
-                                     sparse & disparity_inside & flow_inside)
+            formats.write_kitti_disparity(training / folder / f"{stem}_10.png", disparity,
+                                          sparse & disparity_inside & flow_inside)
+
+
+def write_nyu_mat(path, images_hw, depths_hw) -> None:
+    """Store images ``(N, H, W, 3)`` and depths ``(N, H, W)`` like MATLAB v7.3: column-major,
+    i.e. h5py sees ``(N, 3, W, H)`` and ``(N, W, H)``."""
+    with h5py.File(path, "w") as mat:
+        mat["images"] = np.ascontiguousarray(images_hw.transpose(0, 3, 2, 1))
+        mat["depths"] = np.ascontiguousarray(depths_hw.transpose(0, 2, 1))
 
 
 def write_nyu(folder, train: int = 12, test: int = 6) -> str:
@@ -108,9 +118,7 @@ def write_nyu(folder, train: int = 12, test: int = 6) -> str:
         image = (room["image"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
         images.append(image.repeat(4, axis=0).repeat(4, axis=1))
         depths.append(room["depth"].numpy().astype(np.float32).repeat(4, axis=0).repeat(4, axis=1))
-    with h5py.File(folder / "nyu_depth_v2_labeled.mat", "w") as mat:
-        mat["images"] = np.stack(images).transpose(0, 3, 2, 1)
-        mat["depths"] = np.stack(depths).transpose(0, 2, 1)
+    write_nyu_mat(folder / "nyu_depth_v2_labeled.mat", np.stack(images), np.stack(depths))
     scipy.io.savemat(folder / "splits.mat",
                      {"trainNdxs": np.arange(1, train + 1).reshape(-1, 1),
                       "testNdxs": np.arange(train + 1, train + test + 1).reshape(-1, 1)})

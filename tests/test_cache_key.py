@@ -3,6 +3,8 @@
 Each case trains a small run in the class preset (so it is cached), then asks for the same
 run with one thing changed while the optimiser is booby-trapped: a cache hit does not step,
 a new run does. The same configuration built again from fresh objects must hit the cache.
+The last section edits course_lib's source as a checkout would and checks that the key moves
+exactly when the code does (not for a docstring, a comment or a module the run cannot reach).
 """
 
 import functools
@@ -13,7 +15,13 @@ import pytest
 import torch
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
+from cache_helpers import edited_checkout, in_function, new_comment, new_docstring, new_statement
+from course_lib import fingerprint
+from course_lib.datasets import StereoScenes
 from course_lib.fingerprint import describe, describe_data, key_of
+from course_lib.losses.flow import multiscale_epe
+from course_lib.metrics.flow import epe
+from course_lib.models import FlowNetC
 from course_lib.train import EarlyStopping, fit, run_description
 
 
@@ -259,3 +267,92 @@ def test_an_in_place_change_of_a_kept_sample_changes_its_description():
     assert describe_data(samples) != before
     samples[2]["x"] = torch.zeros(64)  # a new tensor with the old content
     assert describe_data(samples) == before
+
+
+# ----------------------------------------------------------------------------- code in the key
+#
+# The key holds course_lib's code as the normalised syntax tree of each module a run can
+# import. These tests edit a module's source as the checkout would (the reader of
+# ``fingerprint`` is given the edited text) and ask whether the key moves.
+
+def notebook_flow_loss(model, batch):
+    """A loss as a notebook cell writes it: it calls two course_lib functions."""
+    scales = model(batch["image1"], batch["image2"])
+    return {"loss": multiscale_epe(scales, batch["flow"], batch["valid"]),
+            "epe": epe(scales[0], batch["flow"], batch["valid"])}
+
+
+@pytest.fixture
+def checkout(monkeypatch):
+    """``edit(module, change)``: the key sees ``module``'s source as ``change(source)``."""
+    yield edited_checkout(monkeypatch)
+    fingerprint.forget_code()
+
+
+def test_normalised_code_ignores_docstrings_comments_and_layout_but_not_code():
+    base = 'def f(x):\n    """Double."""\n    return 2 * x\n'
+    assert fingerprint.normalised_code(base) == fingerprint.normalised_code(
+        "def f(x):  # doubles\n\n    return (2 *\n            x)\n")
+    assert fingerprint.normalised_code(base) != fingerprint.normalised_code(
+        'def f(x):\n    """Double."""\n    return 3 * x\n')
+
+
+@pytest.mark.parametrize("module, change", [
+    ("course_lib.metrics.flow", in_function("epe", new_statement)),
+    ("course_lib.metrics.flow", in_function("endpoint_error", new_statement)),  # epe's callee
+    ("course_lib.losses.flow", in_function("multiscale_epe", new_statement)),
+    ("course_lib.conventions", lambda source: source.replace("DIV_FLOW = 20", "DIV_FLOW = 10")),
+])
+def test_editing_code_that_a_notebook_loss_can_reach_changes_its_description(checkout, module,
+                                                                             change):
+    before = describe(notebook_flow_loss)
+    checkout(module, change)
+    assert describe(notebook_flow_loss) != before
+
+
+@pytest.mark.parametrize("module, change", [
+    ("course_lib.metrics.flow", in_function("epe", new_docstring)),
+    ("course_lib.metrics.flow", new_comment),
+    ("course_lib.planning.search", in_function("astar", new_statement)),  # not reachable
+    ("course_lib.models.detection", new_comment),
+])
+def test_docs_comments_layout_and_unreachable_modules_leave_it_alone(checkout, module, change):
+    before = describe(notebook_flow_loss)
+    checkout(module, change)
+    assert describe(notebook_flow_loss) == before
+
+
+def test_editing_the_correlation_function_changes_a_flownetc_description(checkout):
+    torch.manual_seed(0)
+    model = FlowNetC(width=0.125)
+    before = describe(model)
+    checkout("course_lib.models.correlation", in_function("correlation", new_docstring))
+    assert describe(model) == before
+    checkout("course_lib.models.correlation", in_function("correlation", new_statement))
+    assert describe(model) != before
+
+
+def test_editing_the_renderer_changes_a_procedural_datasets_description(checkout):
+    scenes = StereoScenes(4, size=(32, 48), seed=0)
+    before = describe_data(scenes)
+    checkout("course_lib.synthetic.world", in_function("render", new_statement))
+    assert describe_data(scenes) != before
+
+
+def test_editing_fit_retrains_and_editing_its_docstring_reloads(checkout, class_cache,
+                                                                monkeypatch):
+    run(configure())
+    checkout("course_lib.train", in_function("fit", new_docstring))
+    trap_optimizers(monkeypatch)
+    assert run(configure()).from_cache
+    checkout("course_lib.train", in_function("fit", new_statement))
+    with pytest.raises(AssertionError, match="trained"):
+        run(configure())
+
+
+def test_the_closure_of_a_flow_run_holds_its_layers_and_nothing_unrelated():
+    closure = fingerprint.import_closure("course_lib.experiments.flow")
+    assert {"course_lib.train", "course_lib.models.correlation", "course_lib.metrics.flow",
+            "course_lib.synthetic.flying_shapes"} <= set(closure)
+    assert not [name for name in closure
+                if name.split(".")[1] in ("planning", "detection", "viz")]

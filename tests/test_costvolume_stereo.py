@@ -113,7 +113,7 @@ def test_textureless_flattens_exactly_the_first_share_of_the_pool():
 
 
 def test_mixed_training_split_interleaves_clean_and_hard_versions_of_its_scenes():
-    training = stereo.StereoTraining(size=(32, 64), n_train=4, n_val=2, n_test=2, width=0.125,
+    training = stereo.StereoSettings(size=(32, 64), n_train=4, n_val=2, n_test=2, width=0.125,
                                      max_displacement=2, epochs=1, hard_fraction=0.5)
     mixed = stereo.stereo_split(training, "train")
     clean = StereoScenes(4, size=(32, 64), seed=training.seeds[0])

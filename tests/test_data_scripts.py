@@ -25,7 +25,7 @@ import pytest
 import scipy.io
 
 from course_lib import io
-from course_lib.datasets import real
+from course_lib.datasets import formats, real
 
 SCRIPT = Path(__file__).resolve().parents[1] / "data_scripts" / "download.py"
 spec = importlib.util.spec_from_file_location("download", SCRIPT)
@@ -178,7 +178,7 @@ def encoded(image, suffix=".png") -> bytes:
 def pin_test_files(monkeypatch, served: Path) -> None:
     """Point the pins of the NYU split and the Flying Chairs split file at the tests' own copies."""
     splits_sha = hashlib.sha256((served / "splits.mat").read_bytes()).hexdigest()
-    monkeypatch.setattr(io, "NYU_SPLITS_SHA256", splits_sha)
+    monkeypatch.setattr(formats, "NYU_SPLITS_SHA256", splits_sha)
     lines = len((served / "FlyingChairs_train_val.txt").read_text().split())
     for name in ("nyu", "flyingchairs"):
         files = tuple(replace(remote, sha256=splits_sha, size=(served / "splits.mat").stat().st_size)
@@ -374,8 +374,9 @@ def test_published_pins_of_the_comma_labels_and_the_nyu_split():
     assert (labels.size, labels.sha256) == (
         194353, "ee3f74f2f8231fb1174efbd038ac647130ab981699aec41e81befa6b83b7160c")
     splits = download.DATASETS["nyu"].files[1]
-    assert (splits.size, splits.sha256) == (2626, io.NYU_SPLITS_SHA256)
-    assert io.NYU_SPLITS_SHA256 == "6e081404491a8bfba2f066beaa9713ef6046f9007aa5f799f2a350506a580cee"
+    assert (splits.size, splits.sha256) == (2626, formats.NYU_SPLITS_SHA256)
+    assert formats.NYU_SPLITS_SHA256 == \
+        "6e081404491a8bfba2f066beaa9713ef6046f9007aa5f799f2a350506a580cee"
     assert download.DATASETS["flyingchairs"].files[1].lines == 22872  # 22,232 train + 640 val
 
 

@@ -11,9 +11,8 @@ import pytest
 import torch
 
 from course_lib import transforms as T
-from course_lib.datasets import (DetectionShapes, FlyingShapes, IndoorScenes, SceneFlowScenes,
-                                 ShapesClassification, StereoScenes)
-from course_lib.experiments.depth import PreparedSet
+from course_lib.datasets import (DEPTH_SAMPLE_KEYS, DetectionShapes, FlyingShapes, IndoorScenes,
+                                 KeptSamples, SceneFlowScenes, ShapesClassification, StereoScenes)
 
 SIZE = (16, 24)
 SMALL = {"num_textures": 4}
@@ -168,13 +167,14 @@ def test_one_transform_works_on_every_synthetic_task_and_in_float64():
     assert torch.equal(double["valid"], flow["valid"])
 
 
-def test_prepared_set_augments_anew_each_access_yet_reproducibly():
+def test_kept_samples_augment_anew_each_access_yet_reproducibly():
     source = IndoorScenes(2, SIZE, seed=0, **SMALL)
 
     def shift(sample, rng):
         return {**sample, "image": sample["image"] + float(rng.random())}
 
-    first, second = PreparedSet(source, shift, seed=7), PreparedSet(source, shift, seed=7)
+    first = KeptSamples(source, DEPTH_SAMPLE_KEYS, shift, seed=7)
+    second = KeptSamples(source, DEPTH_SAMPLE_KEYS, shift, seed=7)
     epoch1, epoch2 = first[0]["image"], first[0]["image"]
     assert not torch.equal(epoch1, epoch2)  # a new augmentation per epoch
     assert torch.equal(second[0]["image"], epoch1) and torch.equal(second[0]["image"], epoch2)

@@ -103,7 +103,7 @@ def test_map_rejects_mismatched_lists():
 
 
 def test_object_outcomes_mark_found_and_missed_objects():
-    from course_lib.experiments.detection import object_outcomes
+    from course_lib.detection import object_outcomes
 
     targets = [_image([A, [8, 0, 18, 10]], [1, 2]), _image([B], [1])]
     detections = [_image([A, [8, 0, 18, 10]], [1, 1], [0.9, 0.8]),  # second: wrong class

@@ -106,3 +106,16 @@ def test_steps_per_epoch_counts_the_steps_of_every_process(drop_last):
                                     drop_last=drop_last)
                 assert len(loader) == steps_per_epoch(num_samples, processes * per_process,
                                                       drop_last)
+
+
+def test_a_global_batch_that_does_not_split_over_the_processes_is_refused():
+    from torch.utils.data import DataLoader
+
+    from course_lib import distributed
+
+    loader = DataLoader(list(range(12)), batch_size=6)
+    distributed.check_training_loader(loader, distributed.Context(3, 0, 0))  # 2 samples each
+    with pytest.raises(ValueError, match="global batch 6 does not split evenly over 4 processes"):
+        distributed.check_training_loader(loader, distributed.Context(4, 0, 0))
+    with pytest.raises(TypeError, match="must be a torch DataLoader"):
+        distributed.check_training_loader([torch.zeros(6)], distributed.Context(2, 0, 0))

@@ -20,7 +20,7 @@ from torch import nn  # noqa: E402
 from course_lib.losses import (dense_depth_loss, masked_l1, masked_l2,  # noqa: E402
                                masked_smooth_l1, scale_invariant_log_loss)
 from course_lib.metrics import (at_lower_resolution, epe, evaluate_depth,  # noqa: E402
-                                evaluate_flow, predict_depth)
+                                evaluate_flow, flow_results_table, predict_depth)
 from course_lib.viz import (flow_to_color, plot_flow, plot_quiver,  # noqa: E402
                             show_depth_predictions)
 
@@ -293,3 +293,13 @@ def test_at_lower_resolution_runs_a_network_on_a_batch_of_one():
     flow = at_lower_resolution(ConstantFlowNet(), 4)(frames, frames)
     assert flow.shape == (2, 16, 16)
     np.testing.assert_allclose(flow[1].numpy(), 8.0, rtol=1e-6)
+
+
+def test_the_flow_results_table_gives_each_method_its_scores_on_each_dataset():
+    results = {"Sintel clean": {"zero flow": {"epe": 8.871, "fl": 0.5}, "DIS": {"epe": 0.98, "fl": 0.04}},
+               "KITTI 2015": {"DIS": {"epe": 5.1, "fl": 0.3}}}
+    title, heading, zero, dis = flow_results_table(results, "real pairs").splitlines()
+    assert title == "real pairs" and heading.split() == [
+        "method", "Sintel", "clean", "EPE", "Fl", "%", "KITTI", "2015", "EPE", "Fl", "%"]
+    assert zero.split() == ["zero", "flow", "8.87", "50.0", "-", "-"]  # not run on KITTI
+    assert dis.split() == ["DIS", "0.98", "4.0", "5.10", "30.0"]

@@ -1,6 +1,6 @@
 """Notebook 04's runs from the command line: ``train_all`` fills the cache the notebook reads.
 
-The notebook's configuration is shrunk (``depth_sizes`` patched to a few rooms of 32 x 32 and
+The notebook's configuration is shrunk (``settings`` patched to a few rooms of 32 x 32 and
 one epoch per run) so that its sixteen runs train in seconds; everything else is the notebook's.
 """
 
@@ -13,27 +13,22 @@ import pytest
 import torch
 
 from course_lib.experiments import depth
-from course_lib.train import planning
+from course_lib.train import dry_run
 
-from cache_helpers import cached_names, trap_training
+from cache_helpers import as_rank_0_of, cached_names, trap_training
 from test_real_datasets import write_nyu
 
 
-def small_sizes():
-    return depth.DepthSizes(size=(32, 32), n_train=8, n_val=2, n_test=2, n_small=8,
-                            small_epochs=1)
-
-
-def one_epoch_settings(sizes, source="IndoorScenes", seed=0):
-    return dataclasses.replace(depth.TrainSettings(input_size=sizes.size, width=4, epochs=1,
-                                                   batch_size=8, data_key=f"{source}-small"),
-                               seed=seed)
+def small_settings(seed=0, synthetic=False):
+    """A few rooms of 32 x 32, one epoch per run."""
+    return depth.DepthSettings(size=(32, 32), n_train=8, n_val=2, n_test=2, n_small=8,
+                               small_epochs=1, width=4, epochs=1, batch_size=8,
+                               data_key="IndoorScenes-small", seed=seed)
 
 
 def shrink(patch, root):
     """The notebook's configuration at the small sizes, caching under the data root ``root``."""
-    patch.setattr(depth, "depth_sizes", small_sizes)
-    patch.setattr(depth, "depth_settings", one_epoch_settings)
+    patch.setattr(depth, "settings", small_settings)
     patch.setenv("COURSE_DATA", str(root))
     return root / "checkpoints"
 
@@ -67,12 +62,11 @@ def test_train_all_writes_one_cache_file_per_run_then_loads_them_all(trained, mo
 def test_the_notebooks_own_calls_load_what_train_all_trained(trained, monkeypatch):
     shrink(monkeypatch, trained[1])
     trap_training(monkeypatch)
-    sizes = depth.depth_sizes()  # the notebook's setup cell
-    data = depth.depth_data(sizes)
-    settings = depth.depth_settings(sizes, data.source)
+    settings = depth.settings()  # the notebook's setup cell
+    data = depth.depth_data(settings)
     runs = [depth.train_depth_model("UNet", "L1", data.train_set, data.val_set, settings,
                                     use_cache=True),
-            depth.train_on_subset(data, settings, sizes, use_cache=True),
+            depth.train_on_subset(data, settings, use_cache=True),
             depth.train_without_augmentation(data, settings, use_cache=True),
             depth.train_with_random_head(data, settings, use_cache=True)]
     assert all(history.from_cache for _, history in runs)
@@ -82,29 +76,29 @@ def test_the_notebooks_own_calls_load_what_train_all_trained(trained, monkeypatc
 
 
 def test_planning_lists_every_run_in_order_and_trains_nothing(shrunk):
-    with planning() as plan:
+    with dry_run() as plan:
         depth.train_all(progress=False)
     assert [run["name"] for run in plan] == list(depth.RUNS)
     assert not any(run["cached"] for run in plan) and not list(shrunk.glob("*.pt"))
 
 
 def test_another_seed_is_another_cache_entry(shrunk):
-    sizes = small_sizes()
-    data = depth.depth_data(sizes)
+    data = depth.depth_data(small_settings())
     for seed in (0, 1):
         depth.train_depth_model("ResNet-FC", "L1", data.train_set, data.val_set,
-                                one_epoch_settings(sizes, seed=seed), use_cache=True)
+                                small_settings(seed=seed), use_cache=True)
     assert cached_names(shrunk) == ["depth_resnet-fc_l1", "depth_resnet-fc_l1"]
 
 
-def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(shrunk):
-    data = depth.depth_data(small_sizes())
+def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(shrunk, monkeypatch):
+    data = depth.depth_data(small_settings())
+    as_rank_0_of(3, monkeypatch)
     with pytest.raises(ValueError, match="global batch 8 does not split evenly over 3"):
-        depth.train_all(data=data, processes=3, progress=False)
+        depth.train_all(data=data, progress=False)
 
 
 def test_a_restarted_set_repeats_its_first_augmentations():
-    rooms = depth.depth_data(small_sizes()).train_set
+    rooms = depth.depth_data(small_settings()).train_set
     first = [rooms[i]["image"] for i in range(8)]
     second = [rooms[i]["image"] for i in range(8)]
     rooms.restart()
@@ -124,21 +118,20 @@ def test_a_real_split_smaller_than_the_preset_is_used_whole_disjoint_and_said(co
     depths = rng.uniform(0.5, 10, (14, 12, 16)).astype(np.float32)
     train_split, test_split = [1, 2, 3, 5, 6, 7, 9, 10, 12, 13], [4, 8, 11, 14]  # 1-based
     write_nyu(course_data / "nyu_depth_v2", images, depths, train_split, test_split, monkeypatch)
-    sizes = depth.depth_sizes()  # tiny: 48 training, 8 validation and 16 test rooms
-    assert sizes.n_train + sizes.n_val > len(train_split) and sizes.n_test > len(test_split)
+    settings = depth.settings()  # tiny: 48 training, 8 validation and 16 test rooms
+    assert settings.n_train + settings.n_val > len(train_split)
+    assert settings.n_test > len(test_split)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        data = depth.depth_data(sizes)
+        data = depth.depth_data(settings)
         for dataset in (data.train_set, data.plain_train_set, data.val_set, data.test_set):
             for index in range(len(dataset)):  # not `for sample in dataset`: it stops at IndexError
                 sample = dataset[index]
-                assert sample["image"].shape == (3, *sizes.size), index
-                assert sample["depth"].shape == sample["valid"].shape == sizes.size, index
-        small = dataclasses.replace(sizes, small_epochs=1)
-        settings = dataclasses.replace(depth.depth_settings(sizes, data.source), width=4,
-                                       epochs=1, batch_size=4)
-        depth.train_on_subset(data, settings, small)  # 16 small-subset rooms asked, 8 there
-    nyu = data.train_raw.dataset.dataset  # PreparedSet(Subset(NYUDepthV2))
+                assert sample["image"].shape == (3, *settings.size), index
+                assert sample["depth"].shape == sample["valid"].shape == settings.size, index
+        small = dataclasses.replace(settings, small_epochs=1, width=4, epochs=1, batch_size=4)
+        depth.train_on_subset(data, small)  # 16 small-subset rooms asked, 8 there
+    nyu = data.train_raw.dataset.dataset  # KeptSamples(Subset(NYUDepthV2))
     train_rooms = {int(nyu.indices[i]) for i in data.train_raw.dataset.indices}
     val_rooms = {int(nyu.indices[i]) for i in data.val_raw.indices}
     assert data.source == "NYUDepthV2"
@@ -166,9 +159,8 @@ def test_report_table_shows_the_smooth_l1_runs_with_their_test_smooth_l1():
     """Issue 22, item 13: Table 1 of the report holds the models trained with smooth-L1, under
     three test metrics. Its smooth-L1 column is torch's smooth-L1 with beta = 1 over the valid
     pixels of each test image, averaged over the images, and not that of another run or beta."""
-    sizes = dataclasses.replace(small_sizes(), n_test=4)
-    data = depth.depth_data(sizes)
-    settings = dataclasses.replace(one_epoch_settings(sizes), epochs=3, batch_size=4, lr=3e-3)
+    settings = dataclasses.replace(small_settings(), n_test=4, epochs=3, batch_size=4, lr=3e-3)
+    data = depth.depth_data(settings)
     runs = [("FPN", "smooth-L1"), ("UNet", "L1"), ("UNet", "smooth-L1"), ("UNet", "L2")]
     comparison = depth.compare_models(data, settings, runs, use_cache=False)
     title, header, *lines = comparison.report_table().splitlines()
@@ -185,16 +177,3 @@ def test_report_table_shows_the_smooth_l1_runs_with_their_test_smooth_l1():
     for loss in ("L1", "L2"):  # the UNets trained with the other losses are not the row shown
         other = independent_smooth_l1(comparison.models[("UNet", loss)], data.test_set, beta=1.0)
         assert abs(shown["UNet"][2] - other) > 3e-4, (loss, other, shown["UNet"])
-
-
-def test_smooth_l1_per_image_weighs_each_image_the_same_as_the_metrics_do():
-    """Two images, errors 0.5 m on one valid pixel and 3 m on three: per image 0.125 and
-    2.5 (beta = 1: e^2 / 2 below 1 m, |e| - 1/2 above), mean 1.3125; pooling the four pixels would
-    give 1.90625. An image without a valid pixel is skipped, as evaluate_depth skips it."""
-    depth_map = torch.full((3, 1, 4), 2.0)
-    pred = depth_map + torch.tensor([0.5, 3.0, 3.0, 3.0])
-    valid = torch.tensor([[[True, False, False, False]], [[False, True, True, True]],
-                          [[False, False, False, False]]])
-    assert depth.smooth_l1_per_image(pred, depth_map, valid) == pytest.approx((0.125 + 2.5) / 2)
-    assert depth.smooth_l1_per_image(pred, depth_map, valid, beta=2.0) == pytest.approx(
-        (0.0625 + 2.0) / 2)

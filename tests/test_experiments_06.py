@@ -1,7 +1,7 @@
 """Notebook 06's runs from the command line (issue 17): ``train_all`` trains what the notebook
 trains, under the names in ``RUNS``, and the notebook's own calls reload those very runs.
 
-The configuration is shrunk (``speed_settings`` patched to a 17-frame drive and one epoch per
+The configuration is shrunk (``settings`` patched to a 17-frame drive and one epoch per
 run) so that the sixteen runs train in seconds; everything else is the notebook's.
 """
 
@@ -10,11 +10,13 @@ import dataclasses
 import pytest
 import torch
 
+from course_lib.datasets import DrivePairs, chained_flow
 from course_lib.experiments import speed
 from course_lib.speed import block_split
-from course_lib.train import planning
+from course_lib.train import dry_run
+from course_lib.transforms import hflip
 
-from cache_helpers import same_weights, trap_training
+from cache_helpers import as_rank_0_of, same_weights, trap_training
 
 
 def small_settings():
@@ -30,7 +32,7 @@ def trained(tmp_path_factory):
     """The shrunk notebook's runs trained once in a fresh data root."""
     root = tmp_path_factory.mktemp("speed_data")
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(speed, "speed_settings", small_settings)
+        patch.setattr(speed, "settings", small_settings)
         patch.setenv("COURSE_PRESET", "tiny")
         patch.setenv("COURSE_DATA", str(root))
         _, data = speed.drive_data(small_settings())
@@ -41,7 +43,7 @@ def trained(tmp_path_factory):
 @pytest.fixture
 def cached(trained, monkeypatch):
     root, data, models = trained
-    monkeypatch.setattr(speed, "speed_settings", small_settings)
+    monkeypatch.setattr(speed, "settings", small_settings)
     monkeypatch.setenv("COURSE_PRESET", "tiny")
     monkeypatch.setenv("COURSE_DATA", str(root))
     return root, data, models
@@ -68,7 +70,7 @@ def test_a_second_train_all_loads_every_run_instead_of_training(cached, monkeypa
 def test_the_notebooks_own_calls_load_the_same_runs(cached, monkeypatch):
     _, data, first = cached
     trap_training(monkeypatch)
-    settings = speed.speed_settings()
+    settings = speed.settings()
     train_idx, val_idx = block_split(len(data), 0.2, num_blocks=settings.num_blocks,
                                      gap=settings.gap, seed=0)
     options = {"use_cache": True, "progress": False}
@@ -94,21 +96,23 @@ def test_the_notebooks_own_calls_load_the_same_runs(cached, monkeypatch):
 
 
 def test_planning_lists_every_run_without_training(tmp_path, monkeypatch):
-    monkeypatch.setattr(speed, "speed_settings", small_settings)
+    monkeypatch.setattr(speed, "settings", small_settings)
     monkeypatch.setenv("COURSE_PRESET", "tiny")
     monkeypatch.setenv("COURSE_DATA", str(tmp_path))
     trap_training(monkeypatch, planning=True)
-    with planning() as plan:
+    with dry_run() as plan:
         speed.train_all(progress=False)
     assert [run["name"] for run in plan] == list(speed.RUNS)
     assert not any(run["cached"] for run in plan)
     assert not list(tmp_path.rglob("*.pt"))
 
 
-def test_a_batch_that_does_not_split_over_the_processes_is_refused(cached):
+def test_a_batch_that_does_not_split_over_the_processes_is_refused(cached, monkeypatch):
+    """Refused before the cache is read: every run of the drive is cached."""
     _, data, _ = cached
+    as_rank_0_of(3, monkeypatch)
     with pytest.raises(ValueError, match="global batch 32 does not split evenly over 3"):
-        speed.train_all(data=data, processes=3, use_cache=True, progress=False)
+        speed.train_all(data=data, use_cache=True, progress=False)
 
 
 def test_the_mirrored_flow_pairs_key_the_cache_without_drawing_a_mirror(cached):
@@ -116,7 +120,7 @@ def test_the_mirrored_flow_pairs_key_the_cache_without_drawing_a_mirror(cached):
     from course_lib.fingerprint import describe_data
 
     _, data, _ = cached
-    pairs = speed._Pairs(data, range(len(data)), ("image1", "flow"), mirror=True)
+    pairs = DrivePairs(data, range(len(data)), ("image1", "flow"), mirror=hflip)
     torch.manual_seed(1)
     state = torch.random.get_rng_state()
     first = describe_data(pairs)
@@ -135,7 +139,7 @@ def test_flow_pairs_with_frame_steps_pair_a_frame_with_itself_its_next_and_the_o
     second frame with the chained flow. The last item has no next one and stays a step 1."""
     _, data, _ = cached
     keys = ("image1", "image2", "flow", "valid")
-    pairs = speed._Pairs(data, range(len(data)), keys, steps=speed.FRAME_STEPS)
+    pairs = DrivePairs(data, range(len(data)), keys, steps=speed.FRAME_STEPS)
     torch.manual_seed(0)
     seen = set()
     for _ in range(60):
@@ -149,8 +153,7 @@ def test_flow_pairs_with_frame_steps_pair_a_frame_with_itself_its_next_and_the_o
             seen.add(1)
         else:
             assert torch.equal(item["image2"], data.image2[4])
-            flow, valid = speed.chained_flow(data.flow[3], data.flow[4], data.valid[3],
-                                             data.valid[4])
+            flow, valid = chained_flow(data.flow[3], data.flow[4], data.valid[3], data.valid[4])
             assert torch.equal(item["flow"], flow) and torch.equal(item["valid"], valid)
             seen.add(2)
     assert seen == {0, 1, 2}
@@ -162,4 +165,4 @@ def test_flow_pairs_with_frame_steps_pair_a_frame_with_itself_its_next_and_the_o
 def test_flow_pairs_refuse_a_frame_step_they_cannot_build(cached):
     _, data, _ = cached
     with pytest.raises(ValueError, match="frame steps among 0, 1 and 2, got \\(3,\\)"):
-        speed._Pairs(data, range(len(data)), ("image1",), steps=(3,))
+        DrivePairs(data, range(len(data)), ("image1",), steps=(3,))

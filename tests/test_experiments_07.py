@@ -1,6 +1,6 @@
 """Notebook 07's runs from the command line (issue 17): ``experiments.sceneflow.train_all``.
 
-The notebook's configuration is shrunk (``preset_training`` patched to a few 64 x 64 samples and
+The notebook's configuration is shrunk (``settings`` patched to a few 64 x 64 samples and
 one epoch per stage) so that the three runs train in seconds; everything else is the notebook's.
 The class preset is set because the disparity stage is notebook 05's ``train_stereo_net``, which
 caches by the preset (it takes no ``use_cache``).
@@ -14,11 +14,11 @@ import torch
 from course_lib import train
 from course_lib.experiments import sceneflow as experiment
 
-from cache_helpers import cached_names, same_weights, trap_training
+from cache_helpers import as_rank_0_of, cached_names, same_weights, trap_training
 
 
 def small_settings(**changes):
-    base = experiment.SceneFlowTraining(
+    base = experiment.SceneFlowSettings(
         size=(64, 64), train_crop=(64, 64), n_train=8, n_val=2, n_test=2,
         flow_architecture="PWCNet", flow_width=0.125, max_displacement=2, flow_epochs=1,
         refine_channels=4, refine_epochs=1, crop=(32, 32), disparity_pairs=8,
@@ -29,7 +29,7 @@ def small_settings(**changes):
 
 @pytest.fixture
 def notebook_root(tmp_path, monkeypatch):
-    monkeypatch.setattr(experiment, "preset_training", small_settings)
+    monkeypatch.setattr(experiment, "settings", small_settings)
     monkeypatch.setenv("COURSE_PRESET", "class")
     monkeypatch.setenv("COURSE_DATA", str(tmp_path))
     experiment.sceneflow_split.cache_clear()
@@ -50,7 +50,7 @@ def test_train_all_caches_each_run_once_and_the_notebook_functions_reload_them(n
     assert type(trained["first generation"].flow_net).__name__ == "FlowNetS"
     assert type(trained["first generation"].disparity_net).__name__ == "DispNetC"
     # as the notebook calls it: the preset's training, progress bars on, the preset's caching
-    model, histories = experiment.train_sceneflownet(experiment.preset_training())
+    model, histories = experiment.train_sceneflownet(experiment.settings())
     assert all(history.from_cache for history in histories.values())
     assert same_weights(model, trained["SceneFlowNet"])
     assert cached_names(notebook_root / "checkpoints") == sorted(experiment.RUNS)
@@ -59,16 +59,18 @@ def test_train_all_caches_each_run_once_and_the_notebook_functions_reload_them(n
 def test_planning_lists_every_run_of_an_empty_root_and_trains_nothing(notebook_root,
                                                                       monkeypatch):
     trap_training(monkeypatch, planning=True)
-    with train.planning() as plan:
+    with train.dry_run() as plan:
         experiment.train_all(progress=False)
     assert [entry["name"] for entry in plan] == list(experiment.RUNS)
     assert not any(entry["cached"] for entry in plan)
     assert not list(notebook_root.rglob("*.pt"))
 
 
-def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(notebook_root):
+def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(notebook_root,
+                                                                          monkeypatch):
+    as_rank_0_of(3, monkeypatch)
     with pytest.raises(ValueError, match="global batch 4 .* 3 processes"):
-        experiment.train_flow_net(processes=3, progress=False)
+        experiment.train_flow_net(progress=False)
 
 
 def test_the_hard_test_split_shows_the_test_scenes_through_the_hard_cameras(notebook_root):
@@ -86,18 +88,3 @@ def test_the_hard_test_split_shows_the_test_scenes_through_the_hard_cameras(note
         assert torch.equal(train[index]["right2"], source[index]["right2"]), index
     with pytest.raises(ValueError, match="test_hard"):
         experiment.sceneflow_split(training, "hard")
-
-
-def test_failure_masks_split_the_pixels_as_their_definitions_say():
-    from course_lib.datasets.scenes3d import SceneFlowScenes
-    from course_lib.geometry import pixel_grid
-    sample = SceneFlowScenes(1, size=(48, 64), seed=4, motion_scale=2.0, num_textures=8)[0]
-    masks = experiment.failure_masks(sample)
-    assert masks["all pixels"].all() and torch.equal(masks["visible"], sample["valid"])
-    target = pixel_grid(48, 64) + sample["flow"]
-    leaving = (target[0] < 0) | (target[0] > 63) | (target[1] < 0) | (target[1] > 47)
-    assert torch.equal(masks["leaving the frame"], leaving) and leaving.any()
-    assert not (masks["occluded at t+1"] & (sample["valid_flow"] | leaving)).any()
-    assert masks["occluded at t+1"].any()
-    share = masks["textureless"].sum() / masks["visible"].sum()
-    assert not (masks["textureless"] & ~masks["visible"]).any() and 0.18 < share < 0.25

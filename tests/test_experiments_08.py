@@ -1,7 +1,7 @@
 """Notebook 08 plans on notebook 04's UNet: one cache entry for both notebooks (issue 17)."""
 
-from course_lib.experiments import depth, planning
-from course_lib.train import planning as planned_runs
+from course_lib.experiments import depth, path_planning as planning
+from course_lib.train import dry_run as planned_runs
 
 
 def test_notebook_08_lists_exactly_notebook_04s_unet_run(course_data):

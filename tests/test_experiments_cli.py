@@ -1,6 +1,6 @@
 """Notebook 03's runs from the command line, and sharing them with a class (issue 17).
 
-The notebook's configuration is shrunk (``flow_settings`` patched to a few samples and one
+The notebook's configuration is shrunk (``settings`` patched to a few samples and one
 epoch) so that the five flow runs train in seconds; everything else is the notebook's.
 """
 
@@ -10,14 +10,15 @@ import tarfile
 
 import pytest
 
-from course_lib import checkpoints, distributed
-from course_lib.checkpoints import ImportRefused, export_cache, import_cache
+from course_lib import fingerprint
+from course_lib.experiments.archive import ImportRefused, export_cache, import_cache, main
 from course_lib.experiments import NOTEBOOKS, experiment
 from course_lib.experiments import __main__ as command_line
 from course_lib.experiments import flow
-from course_lib.train import planning
+from course_lib.train import dry_run
 
-from cache_helpers import trap_training
+from cache_helpers import (as_rank_0_of, edited_checkout, in_function, new_comment, new_docstring,
+                           new_statement, trap_training)
 
 
 def small_settings(**changes):
@@ -36,7 +37,7 @@ def instructor(tmp_path_factory):
     """Notebook 03's runs trained once in an instructor's data root and exported to a tar."""
     folder = tmp_path_factory.mktemp("instructor")
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(flow, "flow_settings", small_settings)
+        patch.setattr(flow, "settings", small_settings)
         patch.setenv("COURSE_PRESET", "tiny")
         use_root(patch, folder / "data")
         flow.train_all(use_cache=True, progress=False)
@@ -48,7 +49,7 @@ def instructor(tmp_path_factory):
 
 @pytest.fixture
 def trained_archive(instructor, monkeypatch):
-    monkeypatch.setattr(flow, "flow_settings", small_settings)
+    monkeypatch.setattr(flow, "settings", small_settings)
     monkeypatch.setenv("COURSE_PRESET", "tiny")
     use_root(monkeypatch, instructor / "data")
     return instructor / "notebook03.tar"
@@ -75,7 +76,7 @@ def test_list_shows_each_run_and_whether_it_is_cached(trained_archive, capsys):
 def test_list_counts_the_optimizer_steps_of_every_run(monkeypatch, tmp_path, capsys):
     """16 pairs in batches of 8 are 2 steps an epoch; FlowNetS, FlowNetC and PWCNet train 3
     epochs, each stage of FlowNet2-CSS 2."""
-    monkeypatch.setattr(flow, "flow_settings",
+    monkeypatch.setattr(flow, "settings",
                         lambda: small_settings(epochs=3, stage_epochs=2))
     monkeypatch.setenv("COURSE_PRESET", "tiny")
     use_root(monkeypatch, tmp_path)
@@ -140,7 +141,7 @@ def test_a_path_traversal_entry_is_refused_and_nothing_is_imported(trained_archi
 def test_runs_of_another_configuration_are_refused(trained_archive, tmp_path, monkeypatch):
     student = use_root(monkeypatch, tmp_path / "student")
     # the student's installed configuration differs from the instructor's (two epochs)
-    monkeypatch.setattr(flow, "flow_settings", lambda: small_settings(epochs=2))
+    monkeypatch.setattr(flow, "settings", lambda: small_settings(epochs=2))
     with pytest.raises(ImportRefused, match="another configuration.*notebook 03"):
         import_cache(trained_archive)
     assert not list(student.rglob("*.pt"))
@@ -149,7 +150,7 @@ def test_runs_of_another_configuration_are_refused(trained_archive, tmp_path, mo
 def test_the_command_line_reports_a_refusal_in_one_line(tmp_path, monkeypatch, capsys):
     use_root(monkeypatch, tmp_path)
     (tmp_path / "junk.tar").write_bytes(b"not a tar")
-    assert checkpoints.main(["import", str(tmp_path / "junk.tar")]) == 1
+    assert main(["import", str(tmp_path / "junk.tar")]) == 1
     error = capsys.readouterr().err
     assert error.startswith("error: ") and error.count("\n") == 1 and "junk.tar" in error
 
@@ -157,18 +158,17 @@ def test_the_command_line_reports_a_refusal_in_one_line(tmp_path, monkeypatch, c
 def planned_paths(module, processes: int, monkeypatch) -> list:
     """The cache files ``module.train_all`` would write, as rank 0 of ``processes`` processes."""
     with monkeypatch.context() as patch:
-        patch.setattr(distributed, "context",
-                      lambda device: (distributed.Context(processes, 0, 0), device))
-        with planning() as plan:
-            module.train_all(processes=processes, progress=False)
+        as_rank_0_of(processes, patch)
+        with dry_run() as plan:
+            module.train_all(progress=False)
     return [run["path"] for run in plan]
 
 
 @pytest.mark.parametrize("notebook", sorted(NOTEBOOKS))
 def test_each_notebook_lists_its_runs_and_two_processes_keep_their_cache_entries(
         notebook, course_data, monkeypatch):
-    """Under torchrun each of N processes loads the notebook's batch / N, so the global batch
-    and with it every cache key are the notebook's: the same files as with one process."""
+    """Under torchrun ``fit`` gets the notebook's loader, whose global batch each of N processes
+    loads a share of, so every cache key is the notebook's: the same files as with one process."""
     module = experiment(notebook)
     one = planned_paths(module, 1, monkeypatch)
     assert [path.name.split("-tiny-")[0] for path in one] == list(module.RUNS)
@@ -177,20 +177,18 @@ def test_each_notebook_lists_its_runs_and_two_processes_keep_their_cache_entries
 
 # ----------------------------------------------------------------- the full preset (issue 23)
 
-TRAINING_SIZES = {"01": ("cnn_settings", "n_train"), "03": ("flow_settings", "n_train"),
-                  "04": ("depth_sizes", "n_train"), "05": ("preset_training", "n_train"),
-                  "06": ("speed_settings", "num_frames"), "07": ("preset_training", "n_train"),
-                  "09": ("detection_settings", "n_train")}
+TRAINING_SIZE = {"01": "n_train", "03": "n_train", "04": "n_train", "05": "n_train",
+                 "06": "num_frames", "07": "n_train", "09": "n_train"}
+"""The field of each notebook's settings that counts its training data."""
 
 
-@pytest.mark.parametrize("number", sorted(TRAINING_SIZES))
+@pytest.mark.parametrize("number", sorted(TRAINING_SIZE))
 def test_the_full_preset_trains_on_more_data_than_class(number, monkeypatch):
-    settings_of, field = TRAINING_SIZES[number]
-    make = getattr(experiment(number), settings_of)
+    field, settings = TRAINING_SIZE[number], experiment(number).settings
     monkeypatch.setenv("COURSE_PRESET", "class")
-    in_class = make()
+    in_class = settings()
     monkeypatch.setenv("COURSE_PRESET", "full")
-    in_full = make()
+    in_full = settings()
     assert getattr(in_full, field) > getattr(in_class, field)
 
 
@@ -215,3 +213,21 @@ def test_a_repeated_speed_log_drives_the_same_speeds_one_period_later():
     once = smooth_speed_log(KNOTS, int(KNOTS[-1][0] * fps), fps)
     np.testing.assert_allclose(log[: len(once)], once)
     np.testing.assert_allclose(log[int(period * fps): int(period * fps) + len(once)], once, atol=1e-9)
+
+
+def test_an_archive_imports_into_a_checkout_that_differs_only_in_docs(trained_archive, tmp_path,
+                                                                       monkeypatch):
+    """The instructor's archive was keyed by this checkout's code; the student's checkout has
+    reworded docstrings and comments in the flow runs' code: the keys, and the import, hold.
+    A change of what the code computes is refused."""
+    edit = edited_checkout(monkeypatch)
+    edit("course_lib.metrics.flow", in_function("epe", new_docstring))
+    edit("course_lib.experiments.flow", in_function("flow_loss", new_docstring))
+    edit("course_lib.models.correlation", new_comment)
+    use_root(monkeypatch, tmp_path / "student")
+    assert len(import_cache(trained_archive)) == len(flow.RUNS)
+    use_root(monkeypatch, tmp_path / "other student")
+    edit("course_lib.metrics.flow", in_function("epe", new_statement))
+    with pytest.raises(ImportRefused, match="another configuration.*notebook 03"):
+        import_cache(trained_archive)
+    fingerprint.forget_code()

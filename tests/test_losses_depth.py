@@ -6,7 +6,8 @@ import torch
 from skimage.metrics import structural_similarity
 
 from course_lib.losses.depth import (CODE_BETA, PAPER_BETA, dense_depth_loss, masked_l1,
-                                     masked_l2, masked_smooth_l1, scale_invariant_log_loss)
+                                     masked_l2, masked_smooth_l1, scale_invariant_log_loss,
+                                     smooth_l1_per_image)
 from course_lib.losses.ssim import ssim, ssim_map
 
 
@@ -97,3 +98,16 @@ def test_losses_reject_a_wrong_shape_with_a_clear_message():
         masked_l1(pred[:, :10], target, valid)
     with pytest.raises(ValueError, match="bool"):
         masked_l1(pred, target, valid.float())
+
+
+def test_smooth_l1_per_image_weighs_each_image_the_same_as_the_metrics_do():
+    """Two images, errors 0.5 m on one valid pixel and 3 m on three: per image 0.125 and
+    2.5 (beta = 1: e^2 / 2 below 1 m, |e| - 1/2 above), mean 1.3125; pooling the four pixels would
+    give 1.90625. An image without a valid pixel is skipped, as evaluate_depth skips it."""
+    depth_map = torch.full((3, 1, 4), 2.0)
+    pred = depth_map + torch.tensor([0.5, 3.0, 3.0, 3.0])
+    valid = torch.tensor([[[True, False, False, False]], [[False, True, True, True]],
+                          [[False, False, False, False]]])
+    assert smooth_l1_per_image(pred, depth_map, valid) == pytest.approx((0.125 + 2.5) / 2)
+    assert smooth_l1_per_image(pred, depth_map, valid, beta=2.0) == pytest.approx(
+        (0.0625 + 2.0) / 2)

@@ -67,7 +67,7 @@ def test_notebook_04_trains_and_tests_on_nyu_and_says_what_the_small_split_holds
     takes what there is and says so. NYU's ``splits.mat`` must have the official SHA-256; the
     first cell stands the copy's hash in for it, as the unit tests of the loader do."""
     digest = real_format.write_nyu(tmp_path / "nyu_depth_v2")
-    text = run_notebook("04_monocular_depth.ipynb", tmp_path, monkeypatch,
-                        first_cell=f"from course_lib import io\nio.NYU_SPLITS_SHA256 = {digest!r}")
+    stand_in = f"from course_lib.datasets import formats\nformats.NYU_SPLITS_SHA256 = {digest!r}"
+    text = run_notebook("04_monocular_depth.ipynb", tmp_path, monkeypatch, first_cell=stand_in)
     assert "source=NYUDepthV2" in text
     assert "NYU Depth v2 training rooms" in text and "NYU Depth v2 test rooms" in text

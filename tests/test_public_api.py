@@ -18,7 +18,8 @@ import course_lib
 
 LIBRARY = Path(course_lib.__file__).parent
 MODULES = sorted(info.name for info in pkgutil.walk_packages([str(LIBRARY)], "course_lib."))
-SUBPACKAGES = ("datasets", "models", "losses", "metrics", "viz", "synthetic", "detection", "planning")
+SUBPACKAGES = ("datasets", "models", "losses", "metrics", "viz", "synthetic", "detection", "planning",
+               "classical")
 
 
 def source_path(module: str) -> Path:
@@ -29,17 +30,6 @@ def source_path(module: str) -> Path:
 @functools.lru_cache(maxsize=None)
 def syntax_tree(module: str) -> ast.Module:
     return ast.parse(source_path(module).read_text())
-
-
-def imported_modules(module: str) -> set[str]:
-    """Every ``course_lib`` module that ``module``'s source imports (at any depth of the file)."""
-    names = set()
-    for node in ast.walk(syntax_tree(module)):
-        if isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module)
-        elif isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-    return {name for name in names if name.startswith("course_lib")}
 
 
 @pytest.mark.parametrize("module", MODULES)
@@ -105,16 +95,18 @@ def test_import_course_lib_is_lazy_and_reaches_every_submodule():
         course_lib.nothing
 
 
+def top_level_names(module: str) -> set[str]:
+    """The names that ``module``'s top level defines (def, class or assignment)."""
+    names = set()
+    for node in syntax_tree(module).body:
+        names.update([node.name] if isinstance(node, (ast.FunctionDef, ast.ClassDef)) else
+                     [t.id for t in getattr(node, "targets", []) if isinstance(t, ast.Name)])
+    return names
+
+
 def top_level_definitions(name: str) -> list[str]:
-    """The modules whose top level defines ``name`` (def, class or assignment)."""
-    found = []
-    for module in MODULES:
-        for node in syntax_tree(module).body:
-            targets = ([node.name] if isinstance(node, (ast.FunctionDef, ast.ClassDef)) else
-                       [t.id for t in getattr(node, "targets", []) if isinstance(t, ast.Name)])
-            if name in targets:
-                found.append(module)
-    return found
+    """The modules whose top level defines ``name``."""
+    return [module for module in MODULES if name in top_level_names(module)]
 
 
 @pytest.mark.parametrize("name", ["DEPTH_KEYS", "LUMA_WEIGHTS", "render", "DIV_FLOW"])
@@ -122,16 +114,62 @@ def test_names_that_clashed_are_defined_once(name):
     assert len(top_level_definitions(name)) == 1, top_level_definitions(name)
 
 
-def test_layers_classical_is_algorithms_losses_and_metrics_know_no_model_or_dataset():
-    def reaches(module, forbidden):
-        return sorted(name for name in imported_modules(module)
-                      if any(name == f or name.startswith(f + ".") for f in forbidden))
+MODEL_MODULES = [m for m in MODULES if m.startswith("course_lib.models.")]
 
-    assert reaches("course_lib.classical", ["course_lib.datasets", "course_lib.synthetic"]) == []
-    for module in [m for m in MODULES if m.startswith(("course_lib.losses", "course_lib.metrics"))]:
-        assert reaches(module, ["course_lib.models", "course_lib.datasets"]) == [], module
-    for module in [m for m in MODULES if m.startswith("course_lib.models.")]:
-        assert reaches(module, ["course_lib.datasets", "course_lib.losses"]) == [], module
+
+def test_a_public_name_means_one_thing_in_course_lib_models():
+    # FlowNet's and DispNet's SCALES differed, and ``from course_lib.models import SCALES``
+    # silently gave FlowNet's: every public name of the models is defined in one module only.
+    defined_in = {}
+    for module in MODEL_MODULES:
+        for name in top_level_names(module):
+            if not name.startswith("_"):
+                defined_in.setdefault(name, []).append(module)
+    twice = {name: modules for name, modules in defined_in.items() if len(modules) > 1}
+    assert twice == {}, f"public names defined in more than one model module: {twice}"
+    exported = importlib.import_module("course_lib.models").__all__
+    assert [name for name in exported if name not in defined_in] == []
+    assert {"FLOWNET_SCALES", "DISPNET_SCALES"} <= set(exported) and "SCALES" not in exported
+
+
+def is_private(name: str) -> bool:
+    return name.startswith("_") and not name.endswith("__")
+
+
+def private_names_taken(tree: ast.Module) -> list[str]:
+    """A source's uses of another ``course_lib`` module's underscore names: ``from m import _x``,
+    or ``m._x`` on a name that a ``course_lib`` import bound."""
+    private, imported = [], set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.level or
+                                                 (node.module or "").startswith("course_lib")):
+            for alias in node.names:
+                if is_private(alias.name):
+                    private.append(f"{node.module}.{alias.name}")
+                imported.add(alias.asname or alias.name)
+        elif isinstance(node, ast.Import):
+            imported.update(alias.asname or alias.name.split(".")[0] for alias in node.names
+                            if alias.name.startswith("course_lib"))
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and is_private(node.attr)
+                and isinstance(node.value, ast.Name) and node.value.id in imported):
+            private.append(f"{node.value.id}.{node.attr}")
+    return private
+
+
+def test_private_names_taken_finds_both_ways_of_taking_them():
+    source = ("from course_lib.models.flownet import _lower_encoder, conv\n"
+              "from course_lib.models import flownet\n"
+              "layer = flownet._channels(64, 0.5)\n")
+    assert private_names_taken(ast.parse(source)) == ["course_lib.models.flownet._lower_encoder",
+                                                      "flownet._channels"]
+
+
+@pytest.mark.parametrize("module", [m for m in MODULES
+                                    if m.startswith(("course_lib.models", "course_lib.classical"))])
+def test_no_model_or_classical_module_takes_another_modules_private_names(module):
+    # the blocks that DispNet, PWC-Net and the speed nets share live in models.blocks, public
+    assert private_names_taken(syntax_tree(module)) == []
 
 
 def test_docstrings_point_to_files_the_repository_has():

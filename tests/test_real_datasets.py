@@ -12,7 +12,7 @@ import scipy.io
 import torch
 
 from course_lib import io
-from course_lib.datasets import real
+from course_lib.datasets import formats, real
 from course_lib.geometry import backward_warp
 
 H, W = 6, 8
@@ -157,11 +157,12 @@ def kitti(tmp_path):
         io.write_image(training / "image_3" / f"{stem}_10.png", sample["right1"])
         io.write_image(training / "image_2" / f"{stem}_11.png", sample["left2"])
         io.write_image(training / "image_3" / f"{stem}_11.png", sample["right2"])
-        io.write_kitti_flow(training / "flow_occ" / f"{stem}_10.png", sample["flow"], sample["flow_valid"])
-        io.write_kitti_disparity(training / "disp_occ_0" / f"{stem}_10.png", sample["disp1"],
-                                 sample["disp1_valid"])
-        io.write_kitti_disparity(training / "disp_occ_1" / f"{stem}_10.png", sample["disp2"],
-                                 sample["disp2_valid"])
+        formats.write_kitti_flow(training / "flow_occ" / f"{stem}_10.png", sample["flow"],
+                                 sample["flow_valid"])
+        formats.write_kitti_disparity(training / "disp_occ_0" / f"{stem}_10.png", sample["disp1"],
+                                      sample["disp1_valid"])
+        formats.write_kitti_disparity(training / "disp_occ_1" / f"{stem}_10.png", sample["disp2"],
+                                      sample["disp2_valid"])
         truth.append(sample)
     return tmp_path, truth
 
@@ -213,7 +214,7 @@ def write_nyu(folder, images, depths, train, test, monkeypatch):
         mat["depths"] = depths.transpose(0, 2, 1)
     scipy.io.savemat(folder / "splits.mat", {"trainNdxs": np.array(train).reshape(-1, 1),
                                              "testNdxs": np.array(test).reshape(-1, 1)})
-    monkeypatch.setattr(io, "NYU_SPLITS_SHA256",
+    monkeypatch.setattr(formats, "NYU_SPLITS_SHA256",
                         hashlib.sha256((folder / "splits.mat").read_bytes()).hexdigest())
     return folder / "nyu_depth_v2_labeled.mat"
 
@@ -353,7 +354,7 @@ def test_nyu_split_indices_beyond_the_file_are_a_format_error(tmp_path, monkeypa
         mat["images"] = np.zeros((2, 3, W, H), np.uint8)
         mat["depths"] = np.ones((2, W, H), np.float32)
     scipy.io.savemat(tmp_path / "splits.mat", {"trainNdxs": [[1], [3]], "testNdxs": [[2]]})
-    monkeypatch.setattr(io, "NYU_SPLITS_SHA256",
+    monkeypatch.setattr(formats, "NYU_SPLITS_SHA256",
                         hashlib.sha256((tmp_path / "splits.mat").read_bytes()).hexdigest())
     with pytest.raises(io.FormatError, match="splits.mat.*3.*2 samples"):
         real.NYUDepthV2(tmp_path / "n.mat", "train", tmp_path / "splits.mat")

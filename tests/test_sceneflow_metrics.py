@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from course_lib import io
-from course_lib.datasets import real
+from course_lib.datasets import formats, real
 from course_lib.metrics.sceneflow import (interpolate_background, kitti_rates,
                                           kitti_sceneflow_counts, kitti_sceneflow_errors)
 
@@ -181,10 +181,10 @@ def test_kitti_files_load_with_their_masks_and_obj_map_and_score_as_the_devkit(t
         for time in (10, 11):
             io.write_image(training / folder / f"000000_{time}.png",
                            rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
-    io.write_kitti_flow(training / "flow_occ" / "000000_10.png", gt["flow"], gt["flow_valid"])
-    io.write_kitti_disparity(training / "disp_occ_0" / "000000_10.png", gt["disp1"], gt["disp1_valid"])
-    io.write_kitti_disparity(training / "disp_occ_1" / "000000_10.png", gt["disp2"], gt["disp2_valid"])
-    io.write_kitti_obj_map(training / "obj_map" / "000000_10.png", obj_map)
+    formats.write_kitti_flow(training / "flow_occ" / "000000_10.png", gt["flow"], gt["flow_valid"])
+    formats.write_kitti_disparity(training / "disp_occ_0" / "000000_10.png", gt["disp1"], gt["disp1_valid"])
+    formats.write_kitti_disparity(training / "disp_occ_1" / "000000_10.png", gt["disp2"], gt["disp2_valid"])
+    formats.write_kitti_obj_map(training / "obj_map" / "000000_10.png", obj_map)
 
     sample = real.KittiSceneFlow2015(tmp_path)[0]
     for key in ("flow", "disp1", "disp2"):
@@ -204,3 +204,19 @@ def test_kitti_files_load_with_their_masks_and_obj_map_and_score_as_the_devkit(t
         for region in ("bg", "fg", "all"):
             assert errors[name][region] == pytest.approx(expected[name][region], abs=1e-12)
     assert 0 < errors["SF"]["all"] < 1
+
+
+def test_failure_masks_split_the_pixels_as_their_definitions_say():
+    from course_lib.datasets.scenes3d import SceneFlowScenes
+    from course_lib.geometry import pixel_grid
+    from course_lib.metrics import failure_masks
+    sample = SceneFlowScenes(1, size=(48, 64), seed=4, motion_scale=2.0, num_textures=8)[0]
+    masks = failure_masks(sample)
+    assert masks["all pixels"].all() and torch.equal(masks["visible"], sample["valid"])
+    target = pixel_grid(48, 64) + sample["flow"]
+    leaving = (target[0] < 0) | (target[0] > 63) | (target[1] < 0) | (target[1] > 47)
+    assert torch.equal(masks["leaving the frame"], leaving) and leaving.any()
+    assert not (masks["occluded at t+1"] & (sample["valid_flow"] | leaving)).any()
+    assert masks["occluded at t+1"].any()
+    share = masks["textureless"].sum() / masks["visible"].sum()
+    assert not (masks["textureless"] & ~masks["visible"]).any() and 0.18 < share < 0.25

@@ -4,8 +4,8 @@ import pytest
 import torch
 from torch import nn
 
+from course_lib.classical import classical_sceneflow
 from course_lib.datasets.scenes3d import SceneFlowScenes
-from course_lib.experiments.sceneflow import classical_sceneflow
 from course_lib.geometry import pixel_grid
 from course_lib.models.sceneflow import SceneFlowNet, SceneFlowRefinement, warping_errors
 
@@ -83,33 +83,46 @@ def test_classical_pipeline_marks_sgbm_holes_and_flows_out_of_the_frame(sample):
 
 
 def test_a_mirrored_batch_keeps_the_flow_consistent_with_its_frames(sample):
-    from course_lib.experiments.sceneflow import random_flip
     from course_lib.geometry import backward_warp
+    from course_lib.transforms import random_batch_flip
 
-    batch = {key: sample[key][None] for key in ("left1", "left2", "flow", "valid_flow")}
+    # the left frames as a flow sample (image1, image2): mirroring them makes no right view
+    batch = {"image1": sample["left1"][None], "image2": sample["left2"][None],
+             "flow": sample["flow"][None], "valid_flow": sample["valid_flow"][None]}
     torch.manual_seed(0)
-    draws = [random_flip(batch) for _ in range(8)]
-    mirrored = [d for d in draws if not torch.equal(d["left1"], batch["left1"])]
+    draws = [random_batch_flip(batch) for _ in range(8)]
+    mirrored = [d for d in draws if not torch.equal(d["image1"], batch["image1"])]
     assert 0 < len(mirrored) < len(draws)  # about half of the draws mirror
     flipped = mirrored[0]
-    assert torch.equal(flipped["left1"], batch["left1"].flip(-1))
+    assert torch.equal(flipped["image1"], batch["image1"].flip(-1))
     # the mirrored flow still carries left1 onto left2: left1(x) = left2(x + w(x))
-    warped, in_frame = backward_warp(flipped["left2"], flipped["flow"])
+    warped, in_frame = backward_warp(flipped["image2"], flipped["flow"])
     mask = flipped["valid_flow"] & in_frame
-    assert (warped - flipped["left1"]).abs().mean(1)[mask].mean() < 0.03
-    unflipped_u, _ = backward_warp(flipped["left2"], flipped["flow"] * torch.tensor([-1.0, 1.0])[:, None, None])
-    assert (unflipped_u - flipped["left1"]).abs().mean(1)[mask].mean() > 0.05
+    assert (warped - flipped["image1"]).abs().mean(1)[mask].mean() < 0.03
+    unflipped_u, _ = backward_warp(flipped["image2"], flipped["flow"] * torch.tensor([-1.0, 1.0])[:, None, None])
+    assert (unflipped_u - flipped["image1"]).abs().mean(1)[mask].mean() > 0.05
+
+
+def test_a_batch_with_a_stereo_view_is_never_mirrored(sample):
+    from course_lib.transforms import random_batch_flip
+
+    batch = {key: sample[key][None] for key in ("left1", "left2", "flow")}  # a scene-flow sample
+    with pytest.raises(ValueError, match="stereo"):
+        random_batch_flip(batch)
 
 
 def test_warmup_cosine_ramps_linearly_then_decays_as_a_cosine_to_zero():
     import math
 
-    from course_lib.experiments.sceneflow import warmup_cosine
+    from functools import partial
+
+    from course_lib.train import warmup_cosine
 
     warmup, total = 10, 110
-    assert [warmup_cosine(s, warmup, total) for s in (0, 4, 9)] == [0.1, 0.5, 1.0]
+    schedule = partial(warmup_cosine, warmup=warmup, total=total, final=0.0)  # notebook 07's
+    assert [schedule(s) for s in (0, 4, 9)] == [0.1, 0.5, 1.0]
     for step in (10, 35, 60, 85, 110):
         expected = 0.5 * (1 + math.cos(math.pi * (step - warmup) / (total - warmup)))
-        assert warmup_cosine(step, warmup, total) == pytest.approx(expected, abs=1e-12)
-    assert warmup_cosine(60, warmup, total) == pytest.approx(0.5)
-    assert warmup_cosine(500, warmup, total) == 0.0
+        assert schedule(step) == pytest.approx(expected, abs=1e-12)
+    assert schedule(60) == pytest.approx(0.5)
+    assert schedule(500) == 0.0

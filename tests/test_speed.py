@@ -1,4 +1,4 @@
-"""course_lib.speed: leak-free splits, the geometric speed estimator, the paper's HSV picture."""
+"""course_lib.speed: leak-free splits, the geometric speed estimator, errors and timing."""
 
 import math
 
@@ -10,8 +10,8 @@ from hypothesis import given, settings, strategies as st
 
 from course_lib.datasets.scenes3d import DrivingSequence
 from course_lib.speed import (MPH_PER_MS, block_split, derotate, estimate_yaw, fit_scale,
-                              geometric_speed, hsv_flow_picture, nearest_distance, random_split,
-                              speed_errors, time_stages)
+                              geometric_speed, nearest_distance, random_split, speed_errors,
+                              time_stages)
 
 SIZE = (48, 64)
 
@@ -194,26 +194,6 @@ def test_geometric_speed_scales_with_depth(straight):
 def test_geometric_speed_rejects_a_flow_without_two_channels():
     with pytest.raises(ValueError, match=r"flow \(B, 2, H, W\)"):
         geometric_speed(torch.zeros(1, 3, 8, 8), 1.0, DrivingSequence(2, SIZE).camera, 20)
-
-
-# ----------------------------------------------------------------------------- HSV picture
-
-def test_hsv_picture_matches_opencv_hsv2rgb():
-    rng = np.random.default_rng(0)
-    flow = torch.from_numpy(rng.normal(0, 3, (2, 2, 12, 16)).astype(np.float32))
-    ours = hsv_flow_picture(flow)
-    for b in range(2):
-        u, v = flow[b, 0].numpy(), flow[b, 1].numpy()
-        magnitude, angle = cv2.cartToPolar(u, v, angleInDegrees=True)
-        value = (magnitude - magnitude.min()) / (magnitude.max() - magnitude.min())
-        hsv = np.stack([angle, np.ones_like(value), value], axis=-1).astype(np.float32)
-        reference = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-        np.testing.assert_allclose(ours[b].permute(1, 2, 0).numpy(), reference, atol=2e-3)
-
-
-def test_hsv_picture_forgets_the_scale_of_the_flow():
-    flow = torch.randn(1, 2, 10, 12)
-    torch.testing.assert_close(hsv_flow_picture(3 * flow), hsv_flow_picture(flow))
 
 
 # ----------------------------------------------------------------------------- errors, timing

@@ -1,5 +1,5 @@
 """Speed data: DrivingSequence's speed log, curves and hood; the paper's preprocessing;
-CommaSpeed on a small video; the speed regressors' shapes."""
+CommaSpeed on a small video; the speed regressors' shapes and the HSV picture they read."""
 
 import math
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from course_lib import io
+from course_lib.datasets import formats
 from course_lib.datasets.real import CommaSpeed
 from course_lib.datasets.scenes3d import DrivingSequence
 from course_lib.models.flownet import FlowNetC
 from course_lib.models.speed import FlowSpeedNet, NvidiaSpeedNet
-from course_lib.speed import hsv_flow_picture
+from course_lib.models.speed_regressors import hsv_flow_picture
 from course_lib.transforms import (NVIDIA_INPUT_SIZE, BrightnessRange, CropRows, hflip,
                                    speed_paper_recipe)
 
@@ -117,7 +117,7 @@ def test_comma_speed_reads_a_small_video_with_the_drive_convention(tmp_path):
         writer.write(cv2.cvtColor((frame.permute(1, 2, 0).numpy() * 255).astype(np.uint8),
                                   cv2.COLOR_RGB2BGR))
     writer.release()
-    io.write_speed_labels(tmp_path / "train.txt", speeds)
+    formats.write_speed_labels(tmp_path / "train.txt", speeds)
     comma = CommaSpeed(video, tmp_path / "train.txt")
     assert len(comma) == len(drive) == 11
     np.testing.assert_allclose([float(comma[k]["speed"]) for k in range(11)], drive.speeds,
@@ -125,6 +125,26 @@ def test_comma_speed_reads_a_small_video_with_the_drive_convention(tmp_path):
     sample = comma[3]
     assert sample["image1"].shape == (3, *SIZE) and sample["image1"].dtype == torch.float32
     assert (sample["image1"] - drive[3]["image1"]).abs().mean() < 0.1  # lossy codec
+
+
+# ----------------------------------------------------------------------------- HSV picture
+
+def test_hsv_picture_matches_opencv_hsv2rgb():
+    rng = np.random.default_rng(0)
+    flow = torch.from_numpy(rng.normal(0, 3, (2, 2, 12, 16)).astype(np.float32))
+    ours = hsv_flow_picture(flow)
+    for b in range(2):
+        u, v = flow[b, 0].numpy(), flow[b, 1].numpy()
+        magnitude, angle = cv2.cartToPolar(u, v, angleInDegrees=True)
+        value = (magnitude - magnitude.min()) / (magnitude.max() - magnitude.min())
+        hsv = np.stack([angle, np.ones_like(value), value], axis=-1).astype(np.float32)
+        reference = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+        np.testing.assert_allclose(ours[b].permute(1, 2, 0).numpy(), reference, atol=2e-3)
+
+
+def test_hsv_picture_forgets_the_scale_of_the_flow():
+    flow = torch.randn(1, 2, 10, 12)
+    torch.testing.assert_close(hsv_flow_picture(3 * flow), hsv_flow_picture(flow))
 
 
 # ----------------------------------------------------------------------------- models
@@ -178,8 +198,9 @@ def test_smooth_speed_log_passes_through_its_knots_with_zero_acceleration_there(
 
 
 def test_prepare_video_gives_the_regressors_inputs_of_a_real_video(tmp_path):
-    from course_lib.experiments.speed import SpeedItems, prepare_video, regressor_output
-    from course_lib.experiments.speed import build_regressor
+    from course_lib.classical import dis, farneback
+    from course_lib.datasets import SpeedItems, prepare_video
+    from course_lib.models import build_speed_regressor, speed_regressor_output
     speeds = _log(6)
     video = tmp_path / "train.mp4"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (96, 64))
@@ -187,21 +208,22 @@ def test_prepare_video_gives_the_regressors_inputs_of_a_real_video(tmp_path):
     for _ in range(6):
         writer.write(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8))
     writer.release()
-    io.write_speed_labels(tmp_path / "train.txt", speeds)
-    data = prepare_video(CommaSpeed(video, tmp_path / "train.txt"), (32, 64), (8, 24), count=4)
+    formats.write_speed_labels(tmp_path / "train.txt", speeds)
+    data = prepare_video(CommaSpeed(video, tmp_path / "train.txt"), (32, 64), (8, 24), count=4,
+                         flow_methods={"farneback": farneback, "dis": dis})
     assert data.image1.shape == (4, 3, 32, 64) and data.farneback.shape == (4, 2, 32, 64)
     np.testing.assert_allclose(data.speed.numpy(), (speeds[1:5] + speeds[:4]) / 2, rtol=1e-5)
     batch = {key: value[None] for key, value in SpeedItems(data, [2])[0].items()}
     assert batch["flow"].shape == (1, 2, 16, 64)
-    model = build_regressor("NVIDIA (raw flow)", False, 10.0, 0.125)
-    assert regressor_output(model, "NVIDIA (raw flow)", batch).shape == (1,)
+    model = build_speed_regressor("NVIDIA (raw flow)", False, 10.0, 0.125)
+    assert speed_regressor_output(model, "NVIDIA (raw flow)", batch).shape == (1,)
 
 
 def test_chained_flow_is_the_forward_motion_over_two_frames():
     """Two consecutive true flows chained, ``w_02(x) = w_01(x) + w_12(x + w_01(x))``, against
     the closed form of a forward step over two frames, ``u = (x - c_x) T / (Z - T)`` with
     ``T`` the distance driven from frame k to k + 2 and ``Z`` frame k's depth."""
-    from course_lib.experiments.speed import chained_flow
+    from course_lib.datasets import chained_flow
     from course_lib.geometry import pixel_grid
     drive = DrivingSequence(40, (48, 64), seed=4, traffic=False, frame_speeds=np.full(40, 12.0))
     first, second = drive[20], drive[21]

@@ -1,18 +1,16 @@
-"""Notebook 05's evaluation and schedule helpers (``course_lib.experiments.stereo``).
+"""Notebook 05's stereo evaluation (``course_lib.metrics.stereo_evaluation``) and its hole fill
+(``course_lib.metrics.sceneflow.fill_holes``).
 
 Checked against their naive definitions: the background hole fill pixel by pixel in Python,
-the learning-rate factor against the closed form of a warm-up and a cosine.
+KITTI's D1 counted by hand on a small pair.
 """
-
-import math
 
 import numpy as np
 import pytest
 import torch
 
-from course_lib.experiments.stereo import (FINAL_LR_FACTOR, StereoTraining,
-                                           evaluate_kitti_stereo, evaluate_stereo, fill_holes,
-                                           learning_rate_factor)
+from course_lib.metrics import (evaluate_kitti_stereo, evaluate_stereo, fill_holes,
+                                interpolate_background)
 
 
 def naive_fill(disparity, has):
@@ -68,26 +66,6 @@ def test_dense_scores_of_a_dense_method_equal_its_own_scores():
     assert row["epe_dense"] == pytest.approx(row["epe"]) and row["bad_dense"] == pytest.approx(row["bad"])
 
 
-def test_learning_rate_warms_up_linearly_then_follows_the_cosine_to_its_floor():
-    training = StereoTraining(size=(64, 64), n_train=8, n_val=4, n_test=4, width=0.125,
-                              max_displacement=2, epochs=1, warmup=10, decay="cosine")
-    factor = lambda step: learning_rate_factor(step, training, total_steps=110)
-    assert [factor(s) for s in (0, 4, 9)] == pytest.approx([0.1, 0.5, 1.0])
-    assert factor(10) == pytest.approx(1.0)
-    assert factor(60) == pytest.approx(FINAL_LR_FACTOR + (1 - FINAL_LR_FACTOR) * 0.5)
-    assert factor(35) == pytest.approx(FINAL_LR_FACTOR + (1 - FINAL_LR_FACTOR) * 0.5 * (1 + math.cos(math.pi / 4)))
-    assert factor(110) == pytest.approx(FINAL_LR_FACTOR) and factor(500) == pytest.approx(FINAL_LR_FACTOR)
-    constant = StereoTraining(**{**training.__dict__, "decay": "none"})
-    assert learning_rate_factor(100, constant, 110) == 1.0
-
-
-def test_an_unknown_decay_is_refused():
-    training = StereoTraining(size=(64, 64), n_train=8, n_val=4, n_test=4, width=0.125,
-                              max_displacement=2, epochs=1, warmup=1, decay="linear")
-    with pytest.raises(ValueError, match="decay must be 'none' or 'cosine', got 'linear'"):
-        learning_rate_factor(5, training, 10)
-
-
 def test_kitti_d1_fills_holes_with_the_background_and_counts_every_ground_truth_pixel():
     """A 4 x 6 pair with true disparity 10. The first method answers 20 on columns 0-2
     (outliers: 10 px off, more than 3 px and 5 %) and 10 elsewhere, with column 4 a hole
@@ -115,3 +93,17 @@ def test_kitti_d1_fills_holes_with_the_background_and_counts_every_ground_truth_
     assert first["density"] == pytest.approx(20 / 24)
     background = evaluate_kitti_stereo(second, [pair()])
     assert background["d1"] == pytest.approx(4 / 24)  # only column 2 is off; the hole took 10
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fill_holes_differs_from_the_devkit_only_on_empty_rows_between_estimated_rows(seed):
+    rng = np.random.default_rng(seed)
+    disparity = torch.from_numpy(rng.uniform(0, 30, (9, 13)).astype(np.float32))
+    has = torch.from_numpy(rng.uniform(size=(9, 13)) < 0.5)
+    has[[0, 8]] = True  # no empty row at the top or bottom
+    devkit = lambda known: interpolate_background(disparity[None, None], known[None])[0, 0]
+    assert torch.equal(fill_holes(disparity, has), devkit(has))
+    has[4] = False  # an empty row between two estimated rows: a hole (0) for the devkit
+    assert (devkit(has)[4] == 0).all()
+    np.testing.assert_allclose(fill_holes(disparity, has).numpy(),
+                               naive_fill(disparity.numpy(), has.numpy()), rtol=1e-6)

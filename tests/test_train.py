@@ -1,3 +1,4 @@
+import functools
 import math
 import sys
 
@@ -8,7 +9,7 @@ from torch.utils.data import DataLoader, TensorDataset
 
 from course_lib import config
 from course_lib.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
-from course_lib.train import EarlyStopping, TrainingDiverged, evaluate, fit
+from course_lib.train import EarlyStopping, TrainingDiverged, evaluate, fit, warmup_cosine
 from course_lib.viz.training import plot_history
 
 
@@ -361,3 +362,84 @@ def test_the_docstring_examples_run():
 
     failures, attempted = doctest.testmod(train, optionflags=doctest.ELLIPSIS)
     assert attempted >= 10 and failures == 0
+
+
+# ----------------------------------------------------------------------------- warmup_cosine
+# The learning-rate schedules that warmup_cosine replaced, copied as they were: the reference.
+
+def stereo_learning_rate_factor(step, warmup, total_steps, decay, final=0.02):
+    """experiments/stereo.py: learning_rate_factor (FINAL_LR_FACTOR = 0.02)."""
+    if step < warmup or decay == "none":
+        return min(1.0, (step + 1) / warmup)
+    done = min(1.0, (step - warmup) / max(1, total_steps - warmup))
+    return final + (1 - final) * 0.5 * (1 + math.cos(math.pi * done))
+
+
+def sceneflow_warmup_cosine(step, warmup, total_steps):
+    """experiments/sceneflow.py: warmup_cosine."""
+    done = min(1.0, max(0, step - warmup) / max(1, total_steps - warmup))
+    return min(1.0, (step + 1) / warmup) * 0.5 * (1.0 + math.cos(math.pi * done))
+
+
+def flow_linear_warmup(step, steps):
+    """experiments/flow.py: linear_warmup."""
+    return min(1.0, (step + 1) / steps)
+
+
+def depth_cosine(step, steps):
+    """experiments/depth.py: the lambda of train_depth_model (fit never asks past ``steps``)."""
+    return 0.5 * (1 + math.cos(math.pi * step / steps))
+
+
+def speed_cosine(step, steps):
+    """experiments/speed.py: the lambda of _train."""
+    return 0.5 * (1 + math.cos(math.pi * min(step, steps) / steps))
+
+
+def flownet_longer_warmup_then_cosine(step, warmup, total):
+    """benchmarks/flownet_longer.py: warmup_then_cosine."""
+    return flow_linear_warmup(step, warmup) * 0.5 * (
+        1 + math.cos(math.pi * min(step, total) / total))
+
+
+# (old schedule, the warmup_cosine settings that replace it, the steps compared); the warm-ups
+# and totals of the presets, and the tiny preset's scene flow, where the warm-up is the run
+SCHEDULES = [
+    *[(functools.partial(stereo_learning_rate_factor, warmup=w, total_steps=t, decay=decay),
+       {"warmup": w, "total": t, "final": 0.02 if decay == "cosine" else 1.0})
+      for w, t in ((4, 8), (200, 1500), (100, 1200)) for decay in ("cosine", "none")],
+    *[(functools.partial(sceneflow_warmup_cosine, warmup=w, total_steps=t),
+       {"warmup": w, "total": t, "final": 0.0}) for w, t in ((4, 4), (100, 3000), (100, 1000))],
+    *[(functools.partial(flow_linear_warmup, steps=w), {"warmup": w, "total": t, "final": 1.0})
+      for w, t in ((4, 9), (200, 1800))],
+    *[(functools.partial(speed_cosine, steps=t), {"warmup": 0, "total": t, "final": 0.0})
+      for t in (1, 16, 400)],
+    (functools.partial(flownet_longer_warmup_then_cosine, warmup=200, total=9000),
+     {"warmup": 200, "total": 9000, "final": 0.0, "decay_start": 0}),
+]
+
+
+@pytest.mark.parametrize("old, settings", SCHEDULES)
+def test_warmup_cosine_gives_every_schedule_it_replaced(old, settings):
+    """Every step from 0 past the end: 0, 1, the end of the warm-up, the middle, the total and
+    beyond. Equal to the last bit where the old schedule took the cosine of pi times the
+    fraction done (stereo, scene flow, flow); within an ulp where it computed pi t / T."""
+    total = settings["total"]
+    for step in range(total + 50):
+        assert warmup_cosine(step, **settings) == pytest.approx(old(step), rel=0, abs=1e-12), step
+
+
+@pytest.mark.parametrize("total", [6, 480, 960])
+def test_warmup_cosine_gives_the_plain_cosine_of_the_depth_runs(total):
+    """Depth's cosine ran over exactly the run's steps (it rose again after them; fit never
+    asked): the same at every step the run takes."""
+    for step in range(total + 1):
+        assert warmup_cosine(step, warmup=0, total=total, final=0.0) == pytest.approx(
+            depth_cosine(step, total), rel=0, abs=1e-12), step
+
+
+def test_warmup_cosine_ramps_then_decays_to_its_final_factor():
+    schedule = functools.partial(warmup_cosine, warmup=10, total=110, final=0.1)
+    assert [schedule(step) for step in (0, 4, 9)] == pytest.approx([0.1, 0.5, 1.0])
+    assert schedule(60) == pytest.approx(0.1 + 0.9 * 0.5)  # half way through the cosine
+    assert schedule(110) == pytest.approx(0.1) and schedule(1000) == pytest.approx(0.1)

@@ -41,6 +41,7 @@ from skimage.data import stereo_motorcycle
 from torch.utils.data import Dataset
 
 from course_lib import config, io
+from course_lib.datasets import formats
 from course_lib.datasets.base import sample_index
 
 __all__ = ["FlyingChairs", "Sintel", "KittiFlow2015", "KittiStereo2015", "KittiSceneFlow2015",
@@ -157,7 +158,7 @@ class FlyingChairs(_RealDataset):
         self.split = split
         split_file = self.root / "FlyingChairs_train_val.txt"
         self._require([self.root / "data", split_file])
-        labels = io.read_chairs_split(split_file)
+        labels = formats.read_chairs_split(split_file)
         self.numbers = np.flatnonzero(labels == self.SPLITS[split]) + 1
 
     def _arguments(self) -> dict:
@@ -268,7 +269,7 @@ class KittiFlow2015(_Kitti2015):
     FOLDERS = ("image_2", "flow_occ")
 
     def _sample(self, index: int) -> dict:
-        flow, valid = io.read_kitti_flow(self._path("flow_occ", index))
+        flow, valid = formats.read_kitti_flow(self._path("flow_occ", index))
         return {"image1": self._image("image_2", index), "image2": self._image("image_2", index, 11),
                 "flow": _flow(flow), "valid": _map(valid)}
 
@@ -279,7 +280,7 @@ class KittiStereo2015(_Kitti2015):
     FOLDERS = ("image_2", "image_3", "disp_occ_0")
 
     def _sample(self, index: int) -> dict:
-        disparity, valid = io.read_kitti_disparity(self._path("disp_occ_0", index))
+        disparity, valid = formats.read_kitti_disparity(self._path("disp_occ_0", index))
         return {"left": self._image("image_2", index), "right": self._image("image_3", index),
                 "disparity": _map(disparity), "valid": _map(valid)}
 
@@ -296,9 +297,9 @@ class KittiSceneFlow2015(_Kitti2015):
     FOLDERS = ("image_2", "image_3", "flow_occ", "disp_occ_0", "disp_occ_1")
 
     def _sample(self, index: int) -> dict:
-        flow, flow_valid = io.read_kitti_flow(self._path("flow_occ", index))
-        disp1, disp1_valid = io.read_kitti_disparity(self._path("disp_occ_0", index))
-        disp2, disp2_valid = io.read_kitti_disparity(self._path("disp_occ_1", index))
+        flow, flow_valid = formats.read_kitti_flow(self._path("flow_occ", index))
+        disp1, disp1_valid = formats.read_kitti_disparity(self._path("disp_occ_0", index))
+        disp2, disp2_valid = formats.read_kitti_disparity(self._path("disp_occ_1", index))
         sample = {"left1": self._image("image_2", index), "right1": self._image("image_3", index),
                   "left2": self._image("image_2", index, 11),
                   "right2": self._image("image_3", index, 11),
@@ -307,7 +308,8 @@ class KittiSceneFlow2015(_Kitti2015):
                   "valid_disp2": _map(disp2_valid),
                   "valid": _map(flow_valid & disp1_valid & disp2_valid)}
         if (self.folder / "obj_map").is_dir():
-            sample["obj_map"] = _map(io.read_kitti_obj_map(self._path("obj_map", index))).long()
+            obj_map = formats.read_kitti_obj_map(self._path("obj_map", index))
+            sample["obj_map"] = _map(obj_map).long()
         return sample
 
 
@@ -334,11 +336,11 @@ class NYUDepthV2(_RealDataset):
         if split != "all":
             self.splits_path = Path(splits_path or folder / "splits.mat")
         self._require([self.mat_path] + ([self.splits_path] if self.splits_path else []))
-        count = io.count_nyu_samples(self.mat_path)
+        count = formats.count_nyu_samples(self.mat_path)
         if split == "all":
             self.indices = np.arange(count)
         else:
-            train, test = io.read_nyu_splits(self.splits_path)
+            train, test = formats.read_nyu_splits(self.splits_path)
             self.indices = train if split == "train" else test
             if self.indices.max() >= count:
                 raise io.FormatError(f"{self.splits_path}: the {split} split holds index "
@@ -353,7 +355,7 @@ class NYUDepthV2(_RealDataset):
         return len(self.indices)
 
     def _sample(self, index: int) -> dict:
-        image, depth = io.read_nyu_sample(self.mat_path, int(self.indices[index]))
+        image, depth = formats.read_nyu_sample(self.mat_path, int(self.indices[index]))
         valid = np.isfinite(depth) & (depth > 0)
         return {"image": _image(image), "depth": _map(np.where(valid, depth, 0.0).astype(np.float32)),
                 "valid": _map(valid)}
@@ -373,12 +375,13 @@ class CommaSpeed(_RealDataset):
     labels reach 28 on a highway, which fits m/s (100 km/h) and not mph (45 km/h), so "m/s" is
     the default. Pass ``label_unit="mph"`` if you know better: the conversion happens here, once.
 
-    Frames are decoded strictly in order (:class:`course_lib.io.VideoFrames`), because seeking
-    is inexact with some FFmpeg builds and would shift labels against frames. Visiting the
-    samples in order costs one frame decode each (a few ms); jumping back decodes from the start
-    (seconds on the 20,400-frame video; ``benchmarks/video_frames.py``). To shuffle, read the
-    samples you need in order once, e.g. ``samples = [dataset[i] for i in range(0, n, 10)]``
-    with a resizing transform, and shuffle that list.
+    Frames are decoded strictly in order (:class:`course_lib.datasets.formats.VideoFrames`),
+    because seeking is inexact with some FFmpeg builds and would shift labels against frames.
+    Visiting the samples in order costs one frame decode each (a few ms); jumping back decodes
+    from the start (seconds on the 20,400-frame video; ``benchmarks/video_frames.py``). To
+    shuffle, read the samples you need in order once, e.g.
+    ``samples = [dataset[i] for i in range(0, n, 10)]`` with a resizing transform, and shuffle
+    that list.
     """
 
     TITLE, FETCH = "comma.ai speed challenge", "comma"
@@ -391,12 +394,12 @@ class CommaSpeed(_RealDataset):
         self.labels_path = Path(labels_path) if labels_path is not None else folder / "train.txt"
         self.label_unit = label_unit
         self._require([self.video_path, self.labels_path])
-        self.speeds = io.read_speed_labels(self.labels_path, unit=label_unit)
-        frames = io.read_video_info(self.video_path).frames
+        self.speeds = formats.read_speed_labels(self.labels_path, unit=label_unit)
+        frames = formats.read_video_info(self.video_path).frames
         if frames != len(self.speeds):
             raise io.FormatError(f"{self.labels_path} has {len(self.speeds)} speeds but "
                                  f"{self.video_path} has {frames} frames; expected one per frame")
-        self.video = io.VideoFrames(self.video_path)  # decodes in order: labels never shift
+        self.video = formats.VideoFrames(self.video_path)  # decodes in order: labels never shift
 
     def _arguments(self) -> dict:
         return {"video_path": str(self.video_path), "labels_path": str(self.labels_path),

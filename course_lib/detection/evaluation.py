@@ -31,13 +31,17 @@ boxes and keeps at most 100 detections per image; our data has no crowds, our de
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
 from course_lib.detection.boxes import box_iou
 
-__all__ = ["METHODS", "MATCHING", "COCO_THRESHOLDS", "average_precision", "precision_recall",
-           "mean_average_precision", "coco_average_precision"]
+__all__ = ["METHODS", "MATCHING", "COCO_THRESHOLDS", "DETECTOR_COLUMNS", "DetectorResult",
+           "average_precision", "precision_recall", "mean_average_precision",
+           "coco_average_precision", "evaluate_detector"]
 
 METHODS = ("all_points", "11_point", "101_point")
 MATCHING = ("voc", "coco")
@@ -143,3 +147,52 @@ def coco_average_precision(detections, targets, num_classes: int | None = None) 
     return float(np.mean([mean_average_precision(detections, targets, threshold, "101_point",
                                                  num_classes, matching="coco")["map"]
                           for threshold in COCO_THRESHOLDS]))
+
+
+@dataclass
+class DetectorResult:
+    """Held-out results of one detector: detections per image, mAP (VOC all-point and 11-point
+    at IoU 0.5) and COCO's AP@[.5:.95]."""
+
+    name: str
+    detections: list[dict]
+    targets: list[dict]
+    ms_per_image: float
+    map50: float
+    map50_11pt: float
+    ap: dict
+    coco_ap: float
+
+
+DETECTOR_COLUMNS = [("name", "model", ""), ("ms_per_image", "ms / image", ".1f"),
+                    ("map50", "mAP@0.5", ".3f"), ("map50_11pt", "mAP@0.5 (11-pt)", ".3f"),
+                    ("coco_ap", "AP@[.5:.95]", ".3f")]
+"""The columns of ``vars(result)`` of :class:`DetectorResult` for
+:func:`course_lib.tables.format_table`."""
+
+
+@torch.no_grad()
+def evaluate_detector(name: str, model: torch.nn.Module, test_set,
+                      iou_threshold: float = 0.5) -> DetectorResult:
+    """Detect on every image of ``test_set`` one at a time (batch 1) and score the detections.
+
+    ``ms_per_image`` is the mean wall-clock time of ``model(image)`` alone (no data loading).
+    """
+    model.eval()
+    device = next(model.parameters()).device
+    detections, targets, seconds = [], [], 0.0
+    for index in range(len(test_set)):
+        sample = test_set[index]
+        image = sample["image"][None].to(device)
+        started = time.perf_counter()
+        output = model(image)[0]
+        seconds += time.perf_counter() - started
+        detections.append({key: value.cpu() for key, value in output.items()})
+        targets.append({key: sample[key] for key in ("boxes", "labels", "visible") if key in sample})
+    num_classes = len(test_set.classes)
+    scores = mean_average_precision(detections, targets, iou_threshold, num_classes=num_classes)
+    eleven = mean_average_precision(detections, targets, iou_threshold, method="11_point",
+                                    num_classes=num_classes)
+    return DetectorResult(name, detections, targets, 1000 * seconds / len(test_set),
+                          scores["map"], eleven["map"], scores["ap"],
+                          coco_average_precision(detections, targets, num_classes))

@@ -58,6 +58,15 @@ def _check(features: torch.Tensor, output_size) -> tuple[int, int]:
     return tuple(output_size)
 
 
+def _pooling_inputs(features: torch.Tensor, rois, output_size):
+    """``(rois (K, 5), output (K, C, PH, PW) of zeros, (PH, PW))``, the checked inputs of a
+    pooling."""
+    out_h, out_w = _check(features, output_size)
+    rois = rois_to_tensor(rois).to(features.dtype)
+    output = features.new_zeros(len(rois), features.shape[1], out_h, out_w)
+    return rois, output, (out_h, out_w)
+
+
 def _linear_weights(coords: torch.Tensor, valid: torch.Tensor, length: int) -> torch.Tensor:
     """Summed 1D bilinear weights ``(K, P, length)`` of samples ``coords (K, P, G)``.
 
@@ -100,12 +109,10 @@ def roi_align(features: torch.Tensor, rois, output_size, spatial_scale: float = 
     least one cell wide). Bin ``(p, q)`` averages the samples at
     ``y = y1' + (p + (i + 0.5) / n_y) h / PH`` and ``x = x1' + (q + (j + 0.5) / n_x) w / PW``.
     """
-    out_h, out_w = _check(features, output_size)
-    rois = rois_to_tensor(rois).to(features.dtype)
-    _, channels, height, width = features.shape
-    output = features.new_zeros(len(rois), channels, out_h, out_w)
+    rois, output, (out_h, out_w) = _pooling_inputs(features, rois, output_size)
     if len(rois) == 0:
         return output
+    height, width = features.shape[-2:]
     offset = 0.5 if aligned else 0.0
     x1, y1, x2, y2 = (rois[:, i] * spatial_scale - offset for i in range(1, 5))
     roi_w, roi_h = x2 - x1, y2 - y1
@@ -150,12 +157,10 @@ def roi_pool(features: torch.Tensor, rois, output_size, spatial_scale: float = 1
     The box is rounded to cells ``round(x1 s) .. round(x2 s)`` (inclusive, at least one), split
     into bins ``[floor(p h / PH), ceil((p + 1) h / PH))``; an empty bin gives 0.
     """
-    out_h, out_w = _check(features, output_size)
-    rois = rois_to_tensor(rois).to(features.dtype)
-    _, channels, height, width = features.shape
-    output = features.new_zeros(len(rois), channels, out_h, out_w)
+    rois, output, (out_h, out_w) = _pooling_inputs(features, rois, output_size)
     if len(rois) == 0:
         return output
+    height, width = features.shape[-2:]
     x1, y1, x2, y2 = (_round_half_away(rois[:, i] * spatial_scale).long() for i in range(1, 5))
     rows = _bin_masks(y1, y2, out_h, height)  # (K, PH, H)
     cols = _bin_masks(x1, x2, out_w, width)   # (K, PW, W)

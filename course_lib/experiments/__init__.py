@@ -4,7 +4,7 @@
 the notebook's own configuration, and leaves the runs in the checkpoint cache where the
 notebook looks for them (see ``__main__``). :data:`NOTEBOOKS` maps a notebook's number to the
 module holding its configuration; each such module has ``RUNS`` (its checkpoint names) and
-``train_all(processes=1, **fit_options)``. The modules are imported when asked for (one per
+``train_all(**fit_options)``. The modules are imported when asked for (one per
 notebook, each with its own names: ``from course_lib.experiments.flow import flow_loss``).
 """
 
@@ -20,7 +20,7 @@ NOTEBOOKS = {
     "05": ("05_stereo_dispnet", "course_lib.experiments.stereo"),
     "06": ("06_speed_estimation", "course_lib.experiments.speed"),
     "07": ("07_scene_flow", "course_lib.experiments.sceneflow"),
-    "08": ("08_path_planning", "course_lib.experiments.planning"),
+    "08": ("08_path_planning", "course_lib.experiments.path_planning"),
     "09": ("09_object_detection", "course_lib.experiments.detection"),
 }
 """Notebook number -> (notebook name, module with ``RUNS`` and ``train_all``)."""

@@ -12,9 +12,9 @@ and its estimated time on this machine and on one GPU, from one optimizer step t
 device is a GPU).
 
 Every run lands in the checkpoint cache under ``COURSE_DATA`` exactly where the notebook looks
-for it: the configuration is the notebook's own (``course_lib.experiments.<topic>``), and under
-torchrun each of the N processes gets the notebook's batch / N, so the global batch, which the
-cache key records, is the notebook's.
+for it: the configuration, global batch included, is the notebook's own
+(``course_lib.experiments.<topic>``); under torchrun ``course_lib.train.fit`` gives each of the
+N ranks a share of batch / N, and the cache key records the global batch.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     from course_lib import config
     from course_lib.estimates import format_duration
     from course_lib.experiments import NOTEBOOKS, experiment
-    from course_lib.train import planning
+    from course_lib.train import dry_run
 
     if args.list:
         where = "GPU" if config.device().type == "cuda" else "this CPU"
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
               f"{where} (course_lib.estimates), training only")
         for number in [args.notebook] if args.notebook else NOTEBOOKS:
             module = experiment(number)
-            with planning() as plan:
+            with dry_run() as plan:
                 module.train_all(progress=False)
             print(f"notebook {NOTEBOOKS[module_number(number)][0]}:")
             print(f"  {'run':<46}{'cached':<8}{'steps':>9}{'this machine':>14}{'one GPU':>10}"
@@ -67,12 +67,12 @@ def main(argv=None) -> int:
     if not args.notebook:
         parser.error("name a notebook (e.g. 03) or pass --list")
     module = experiment(args.notebook)
-    processes = int(os.environ.get("WORLD_SIZE", "1"))
     started = time.perf_counter()
-    module.train_all(processes=processes)
+    module.train_all()
     if int(os.environ.get("RANK", "0")) == 0:
         print(f"trained notebook {args.notebook}'s runs {module.RUNS} in the {config.preset()} "
-              f"preset on {processes} process(es) in {time.perf_counter() - started:.0f} s; "
+              f"preset on {os.environ.get('WORLD_SIZE', '1')} process(es) in "
+              f"{time.perf_counter() - started:.0f} s; "
               f"cache: {config.data_root() / 'checkpoints'}")
     return 0
 

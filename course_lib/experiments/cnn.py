@@ -3,7 +3,7 @@
 One definition shared by the notebook and the command line (``python -m course_lib.experiments
 01``), so that the run the command line trains is the cache entry the notebook reloads:
 
-* :func:`cnn_settings`: the sizes of the active preset (:class:`CNNSettings`);
+* :func:`settings`: the sizes of the active preset (:class:`CNNSettings`);
 * :func:`shape_sets`: the training, validation and test pictures, generated once;
 * :func:`cross_entropy` and :func:`batch_accuracy`: the loss and the metric given to ``fit``;
 * :func:`build_lenet` and :func:`train_lenet`: the model (seeded) and Adam through
@@ -21,11 +21,11 @@ from torch.utils.data import DataLoader
 
 from course_lib import config
 from course_lib.datasets.shapes import ShapesClassification
-from course_lib.models.cnn import LeNet
-from course_lib.train import EarlyStopping, History, fit, per_process_batch
+from course_lib.models.registry import build
+from course_lib.train import EarlyStopping, History, fit
 
-__all__ = ["CNNSettings", "RUNS", "batch_accuracy", "build_lenet", "cnn_settings",
-           "cross_entropy", "shape_sets", "train_all", "train_lenet"]
+__all__ = ["CNNSettings", "RUNS", "batch_accuracy", "build_lenet", "cross_entropy", "settings",
+           "shape_sets", "train_all", "train_lenet"]
 
 RUNS = ("lenet_shapes",)
 """Checkpoint names of the notebook's runs, in training order."""
@@ -38,14 +38,14 @@ class CNNSettings:
     n_train: int
     n_test: int                    # the validation and the test set each
     epochs: int
-    batch_size: int = 16           # global batch (all processes together)
+    batch_size: int = 16           # the global batch (fit shares it out under torchrun)
     val_batch_size: int = 256
     lr: float = 2e-3
     patience: int = 3              # early stopping, in epochs without a better val loss
     seeds: tuple[int, int, int] = (1, 2, 3)  # training, validation, test
 
 
-def cnn_settings() -> CNNSettings:
+def settings() -> CNNSettings:
     """The settings of the active preset (``COURSE_PRESET``)."""
     return CNNSettings(n_train=config.choose(tiny=600, class_=4000, full=60000),  # MNIST's sizes
                        n_test=config.choose(tiny=300, class_=1000, full=10000),
@@ -70,22 +70,17 @@ def batch_accuracy(model, batch) -> torch.Tensor:
     return (model(batch["image"]).argmax(dim=1) == batch["label"]).float().mean()
 
 
-def build_lenet() -> LeNet:
+def build_lenet() -> torch.nn.Module:
     """LeNet for the four shape classes, initialised right after ``config.seed_everything(0)``
     (its initial weights key the cache, so they must not depend on what ran before)."""
     config.seed_everything(0)
-    return LeNet(num_classes=len(ShapesClassification.classes))
+    return build("LeNet", num_classes=len(ShapesClassification.classes))
 
 
 def train_lenet(model: torch.nn.Module, train_set, val_set, settings: CNNSettings,
-                processes: int = 1, **fit_options) -> History:
-    """Adam at ``settings.lr``, early stopping, :func:`fit` as ``"lenet_shapes"``.
-
-    ``processes``: under torchrun each process loads ``settings.batch_size / processes``
-    pictures per step (the cache key records the global batch, so the run is the notebook's).
-    """
-    batch = per_process_batch(settings.batch_size, processes)
-    return fit(model, DataLoader(train_set, batch_size=batch, shuffle=True),
+                **fit_options) -> History:
+    """Adam at ``settings.lr``, early stopping, :func:`fit` as ``"lenet_shapes"``."""
+    return fit(model, DataLoader(train_set, batch_size=settings.batch_size, shuffle=True),
                DataLoader(val_set, batch_size=settings.val_batch_size), cross_entropy,
                torch.optim.Adam(model.parameters(), lr=settings.lr), epochs=settings.epochs,
                metrics={"accuracy": batch_accuracy},
@@ -93,11 +88,11 @@ def train_lenet(model: torch.nn.Module, train_set, val_set, settings: CNNSetting
                checkpoint=RUNS[0], **fit_options)
 
 
-def train_all(settings: CNNSettings | None = None, processes: int = 1,
-              **fit_options) -> dict[str, torch.nn.Module]:
-    """Train (or reload) the notebook's LeNet; ``{"LeNet": model}``."""
-    settings = settings or cnn_settings()
-    train_set, val_set, _ = shape_sets(settings)
+def train_all(chosen: CNNSettings | None = None, **fit_options) -> dict[str, torch.nn.Module]:
+    """Train (or reload) the notebook's LeNet (``chosen``: the settings, by default the active
+    preset's); ``{"LeNet": model}``."""
+    chosen = chosen or settings()
+    train_set, val_set, _ = shape_sets(chosen)
     model = build_lenet()
-    train_lenet(model, train_set, val_set, settings, processes, **fit_options)
+    train_lenet(model, train_set, val_set, chosen, **fit_options)
     return {"LeNet": model}

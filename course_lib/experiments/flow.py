@@ -4,13 +4,14 @@ One definition of the training configuration, shared by the notebook, the comman
 (``python -m course_lib.experiments 03``) and ``benchmarks/flownet.py``, so that the runs the
 command line trains are the very cache entries the notebook reloads:
 
-* :func:`flow_settings`: the sizes of the active preset (:class:`FlowSettings`);
+* :func:`settings`: the sizes of the active preset (:class:`FlowSettings`);
 * :func:`flow_data`: the FlyingShapes training, validation and test sets, rendered once; half
   of the training and validation pairs, and a second copy of the test scenes, are seen by
   imperfect cameras (:data:`HARD_FLOW`);
 * :func:`flow_loss`: the multi-scale EPE and the full-resolution EPE from one forward pass;
-* :func:`train_flownet`: Adam with a linear learning-rate warm-up and gradient clipping
-  (the recipe of notebook 03, section 5) through :func:`course_lib.train.fit`;
+* :func:`train_flownet`: Adam with a linear learning-rate warm-up
+  (:func:`course_lib.train.warmup_cosine` without the decay) and gradient clipping (the recipe
+  of notebook 03, section 5) through :func:`course_lib.train.fit`;
 * :func:`stacked_on`: FlowNet2-CSS on top of a trained FlowNetC;
 * :func:`train_all`: the five runs of the notebook in its order (S, C, CSS stage 2, stage 3,
   PWCNet).
@@ -29,13 +30,13 @@ from course_lib.datasets.flying_shapes import FlyingShapes
 from course_lib.datasets.procedural import HardShare
 from course_lib.losses.flow import multiscale_epe
 from course_lib.metrics.flow import epe
-from course_lib.models.flownet import FlowNet2CSS, FlowNetC, FlowNetS
-from course_lib.models.pwcnet import PWCNet
-from course_lib.train import History, fit, per_process_batch, training_loader
+from course_lib.models.flownet import FlowNet2CSS, FlowNetC
+from course_lib.models.registry import build
+from course_lib.train import History, fit, training_loader, warmup_cosine
 
 __all__ = ["FlowData", "FlowSettings", "HARD_FLOW", "CHAIRS_SPLIT", "RUNS", "build_flownet",
-           "flow_data", "flow_loss", "flow_settings", "flow_table", "linear_warmup", "stacked_on",
-           "train_all", "train_flownet"]
+           "flow_data", "flow_loss", "net_settings", "settings", "stacked_on", "train_all",
+           "train_flownet"]
 
 RUNS = ("flownets", "flownetc", "flownet2css_stage2", "flownet2css_stage3", "pwcnet")
 """Checkpoint names of the notebook's runs, in training order."""
@@ -60,7 +61,7 @@ class FlowSettings:
     epochs: int                    # FlowNetS and FlowNetC
     stage_epochs: int              # each stacked S network of FlowNet2-CSS
     warmup: int                    # optimizer steps of the linear learning-rate warm-up
-    batch_size: int = 8            # global batch (all processes together)
+    batch_size: int = 8            # the global batch (fit shares it out under torchrun)
     val_batch_size: int = 16
     lr: float = 1e-3
     clip_grad_norm: float = 10.0
@@ -69,7 +70,7 @@ class FlowSettings:
     seed: int = 0                  # initial weights and batch order of train_all's runs
 
 
-def flow_settings() -> FlowSettings:
+def settings() -> FlowSettings:
     """The settings of the active preset (``COURSE_PRESET``)."""
     return FlowSettings(size=config.choose(tiny=(64, 64), class_=(128, 128), full=(384, 512)),
                         n_train=config.choose(tiny=48, class_=1600, full=CHAIRS_SPLIT[0]),
@@ -106,14 +107,9 @@ def _render(count: int, seed: int, size, hard_fraction: float = 0.0, keep: bool 
     return list(scenes) if keep else scenes
 
 
-def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:
+def flow_data(settings: FlowSettings) -> FlowData:
     """Render the sets once (the training set on the fly in the full preset; seeds 1, 2, 3; ``settings.hard_fraction`` of the training and
-    validation pairs hard, the test set clean and hard) and build the loaders.
-
-    ``processes``: under torchrun the per-process batch is the global batch / ``processes``
-    (the cache key records the global batch, so the run is the notebook's).
-    """
-    batch = per_process_batch(settings.batch_size, processes)  # checked before rendering
+    validation pairs hard, the test set clean and hard) and build the loaders."""
     train_seed, val_seed, test_seed = settings.seeds
     train_set = _render(settings.n_train, train_seed, settings.size, settings.hard_fraction,
                         keep=config.keeps_rendered_data())
@@ -121,7 +117,7 @@ def flow_data(settings: FlowSettings, processes: int = 1) -> FlowData:
     test_set = _render(settings.n_test, test_seed, settings.size)
     test_hard_set = _render(settings.n_test, test_seed, settings.size, hard_fraction=1.0)
     return FlowData(train_set, val_set, test_set, test_hard_set,
-                    training_loader(train_set, batch),
+                    training_loader(train_set, settings.batch_size),
                     DataLoader(val_set, batch_size=settings.val_batch_size))
 
 
@@ -141,24 +137,18 @@ def flow_loss(model, batch) -> dict[str, torch.Tensor]:
             "epe": epe(flow, batch["flow"], batch["valid"])}
 
 
-def linear_warmup(step: int, steps: int) -> float:
-    """Learning-rate factor ``min(1, (step + 1) / steps)``: a linear ramp over ``steps`` steps."""
-    return min(1.0, (step + 1) / steps)
+def net_settings(settings: FlowSettings) -> dict[str, dict]:
+    """Each network's constructor settings: the FlowNets at the settings' width (correlation
+    stride 1), PWCNet at its own small sizes (4 levels, cost volumes of radius 4)."""
+    correlation = dict(width=settings.width, max_displacement=settings.displacement, stride=1)
+    return {"FlowNetS": dict(width=settings.width), "FlowNetC": correlation,
+            "FlowNet2-CSS": correlation, "PWCNet": {}}
 
 
 def build_flownet(name: str, settings: FlowSettings) -> torch.nn.Module:
-    """``"FlowNetS"``, ``"FlowNetC"`` or ``"FlowNet2-CSS"`` at the settings' width (stride 1), or
-    ``"PWCNet"`` (its own small sizes: 4 levels, cost volumes of radius 4)."""
-    if name == "FlowNetS":
-        return FlowNetS(width=settings.width)
-    if name == "FlowNetC":
-        return FlowNetC(width=settings.width, max_displacement=settings.displacement, stride=1)
-    if name == "FlowNet2-CSS":
-        return FlowNet2CSS(width=settings.width, max_displacement=settings.displacement,
-                           stride=1)
-    if name == "PWCNet":
-        return PWCNet()
-    raise ValueError(f"unknown flow net {name!r}; expected FlowNetS, FlowNetC, FlowNet2-CSS or PWCNet")
+    """The network ``name`` (a key of :func:`net_settings`), built by
+    :func:`course_lib.models.build`."""
+    return build(name, **net_settings(settings)[name])
 
 
 def stacked_on(flownetc: FlowNetC, settings: FlowSettings) -> FlowNet2CSS:
@@ -176,55 +166,43 @@ def stacked_on(flownetc: FlowNetC, settings: FlowSettings) -> FlowNet2CSS:
 
 def train_flownet(model: torch.nn.Module, name: str, epochs: int, data: FlowData,
                   settings: FlowSettings, parameters=None, **fit_options) -> History:
-    """Adam, a linear warm-up over ``settings.warmup`` steps, clipping, :func:`fit` as ``name``.
+    """Adam, a linear warm-up over ``settings.warmup`` steps (then the full rate to the end:
+    ``final=1``), clipping, :func:`fit` as ``name``.
 
     ``parameters``: what the optimizer trains (default: all of the model's).
     """
     optimizer = torch.optim.Adam(model.parameters() if parameters is None else parameters,
                                  lr=settings.lr)
-    ramp = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, functools.partial(linear_warmup, steps=settings.warmup))
+    ramp = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
+        warmup_cosine, warmup=settings.warmup, total=epochs * len(data.train_loader), final=1.0))
     return fit(model, data.train_loader, data.val_loader, flow_loss, optimizer, epochs,
                scheduler=ramp, clip_grad_norm=settings.clip_grad_norm, checkpoint=name,
                **fit_options)
 
 
-def train_all(settings: FlowSettings | None = None, data: FlowData | None = None,
-              processes: int = 1, **fit_options) -> dict[str, torch.nn.Module]:
+def train_all(chosen: FlowSettings | None = None, data: FlowData | None = None,
+              **fit_options) -> dict[str, torch.nn.Module]:
     """Train (or reload) the notebook's five runs in its order; the trained models by name.
 
-    Each model starts from ``config.seed_everything(settings.seed)`` (0, as in the notebook); FlowNet2-CSS
+    ``chosen``: the settings (default: :func:`settings`, the active preset's). Each model
+    starts from ``config.seed_everything(chosen.seed)`` (0, as in the notebook); FlowNet2-CSS
     starts from the trained FlowNetC and trains its two S networks one after the other; PWCNet
     trains with FlowNetS's recipe and number of steps.
     """
-    settings = settings or flow_settings()
-    data = data or flow_data(settings, processes)
+    chosen = chosen or settings()
+    data = data or flow_data(chosen)
     models = {}
     for name, checkpoint in (("FlowNetS", "flownets"), ("FlowNetC", "flownetc")):
-        config.seed_everything(settings.seed)
-        models[name] = build_flownet(name, settings)
-        train_flownet(models[name], checkpoint, settings.epochs, data, settings, **fit_options)
-    css = stacked_on(models["FlowNetC"], settings)
+        config.seed_everything(chosen.seed)
+        models[name] = build_flownet(name, chosen)
+        train_flownet(models[name], checkpoint, chosen.epochs, data, chosen, **fit_options)
+    css = stacked_on(models["FlowNetC"], chosen)
     for stage in (2, 3):
-        config.seed_everything(settings.seed)
-        train_flownet(css, f"flownet2css_stage{stage}", settings.stage_epochs, data, settings,
+        config.seed_everything(chosen.seed)
+        train_flownet(css, f"flownet2css_stage{stage}", chosen.stage_epochs, data, chosen,
                       parameters=css.train_stage(stage), **fit_options)
     models["FlowNet2-CSS"] = css
-    config.seed_everything(settings.seed)
-    models["PWCNet"] = build_flownet("PWCNet", settings)
-    train_flownet(models["PWCNet"], "pwcnet", settings.epochs, data, settings, **fit_options)
+    config.seed_everything(chosen.seed)
+    models["PWCNet"] = build_flownet("PWCNet", chosen)
+    train_flownet(models["PWCNet"], "pwcnet", chosen.epochs, data, chosen, **fit_options)
     return models
-
-
-def flow_table(results: dict[str, dict[str, dict]], title: str) -> str:
-    """``{dataset: {method: evaluate_flow(...)}}`` as a text table: one row per method, EPE (px)
-    and Fl (%) for each dataset."""
-    datasets = list(results)
-    methods = list(dict.fromkeys(name for rows in results.values() for name in rows))
-    header = "".join(f"{name + ' EPE':>18}{'Fl %':>7}" for name in datasets)
-    lines = [title, f"{'method':<20}{header}"]
-    for method in methods:
-        cells = "".join(f"{results[d][method]['epe']:>18.2f}{100 * results[d][method]['fl']:>7.1f}"
-                        if method in results[d] else f"{'':>25}" for d in datasets)
-        lines.append(f"{method:<20}{cells}")
-    return "\n".join(lines)

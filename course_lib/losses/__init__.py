@@ -8,9 +8,12 @@ from course_lib._lazy import attach
 __getattr__, __dir__, __all__ = attach(__name__, {
     "flow": ["robust_epe", "robust_epe_map", "multiscale_epe", "downsample_target",
              "MULTISCALE_WEIGHTS"],
-    "depth": ["masked_mean", "masked_l1", "masked_l2", "masked_smooth_l1",
+    "depth": ["masked_mean", "masked_l1", "masked_l2", "masked_smooth_l1", "smooth_l1_per_image",
               "scale_invariant_log_loss", "dense_depth_loss", "PIXEL_LOSSES", "PAPER_BETA",
               "CODE_BETA"],
     "ssim": ["ssim", "ssim_map"],
-    "disparity": ["multiscale_disparity_l1", "scheduled_weights", "cascade_disparity_loss"],
+    "disparity": ["multiscale_disparity_l1", "scheduled_weights", "cascade_disparity_loss",
+                  "LOSS_WEIGHT_SCHEDULE", "FINAL_WEIGHTS", "CASCADE_WEIGHTS",
+                  "ScheduledDisparityLoss", "CascadeLoss"],
+    "sceneflow": ["refinement_loss"],
 })

@@ -23,31 +23,15 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from course_lib.conventions import depth_batch
 from course_lib.losses.ssim import WINDOW_SIZE, ssim_map
 
-__all__ = ["PAPER_BETA", "CODE_BETA", "depth_batch", "masked_mean", "masked_l1", "masked_l2",
-           "masked_smooth_l1", "PIXEL_LOSSES", "scale_invariant_log_loss", "dense_depth_loss"]
+__all__ = ["PAPER_BETA", "CODE_BETA", "masked_mean", "masked_l1", "masked_l2",
+           "masked_smooth_l1", "smooth_l1_per_image", "PIXEL_LOSSES", "scale_invariant_log_loss",
+           "dense_depth_loss"]
 
 PAPER_BETA = 2.0  # what the paper's text states
 CODE_BETA = 1.0  # what the UNet/FPN script ran (torch.nn.SmoothL1Loss's default)
-
-
-def depth_batch(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor):
-    """Check a (prediction, target, valid) triple and return it as ``(B, H, W)`` tensors.
-
-    Accepts ``pred`` as ``(B, 1, H, W)`` or ``(B, H, W)``; raises ``ValueError`` on any other
-    shape or a non-bool mask. The checks read shapes and dtypes only, never values, so they
-    cost no GPU synchronisation.
-    """
-    if pred.dim() == 4 and pred.shape[1] == 1:
-        pred = pred[:, 0]
-    if pred.dim() != 3 or pred.shape != target.shape or valid.shape != target.shape:
-        raise ValueError(f"expected pred (B, 1, H, W) or (B, H, W), target and valid (B, H, W) "
-                         f"of one size; got {tuple(pred.shape)}, {tuple(target.shape)}, "
-                         f"{tuple(valid.shape)}")
-    if valid.dtype != torch.bool:
-        raise ValueError(f"valid must be a bool mask, got dtype {valid.dtype}")
-    return pred, target, valid
 
 
 def masked_mean(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -78,6 +62,22 @@ def masked_smooth_l1(pred, target, valid, beta: float = CODE_BETA) -> torch.Tens
 
 
 PIXEL_LOSSES = {"L1": masked_l1, "L2": masked_l2, "smooth-L1": masked_smooth_l1}
+
+
+def smooth_l1_per_image(pred: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor,
+                        beta: float = CODE_BETA) -> float:
+    """The test smooth-L1 loss, per image over its valid pixels, then averaged over the images:
+
+    .. math:: \\frac{1}{N}\\sum_{n=1}^{N} \\frac{1}{|V_n|}\\sum_{i \\in V_n}
+              \\rho_\\beta(\\hat d_i - d_i),
+
+    as :func:`course_lib.metrics.evaluation.evaluate_depth` averages its metrics (images without
+    a valid pixel are skipped). ``pred, depth``: ``(N, H, W)`` metres, ``valid``: bool
+    ``(N, H, W)``; ``beta`` in metres, default :data:`CODE_BETA`.
+    """
+    losses = [masked_smooth_l1(p[None], d[None], v[None], beta=beta)
+              for p, d, v in zip(pred.double(), depth.double(), valid) if v.any()]
+    return float(torch.stack(losses).mean())
 
 
 def scale_invariant_log_loss(pred, target, valid, lam: float = 0.5) -> torch.Tensor:

@@ -41,7 +41,7 @@ from course_lib.losses.flow import downsample_target
 from course_lib.conventions import DIV_DISPARITY
 
 __all__ = ["LOSS_WEIGHT_SCHEDULE", "FINAL_WEIGHTS", "scheduled_weights", "multiscale_disparity_l1",
-           "CASCADE_WEIGHTS", "cascade_disparity_loss"]
+           "CASCADE_WEIGHTS", "cascade_disparity_loss", "ScheduledDisparityLoss", "CascadeLoss"]
 
 LOSS_WEIGHT_SCHEDULE = (  # (fraction of the training steps from which it applies, weights pr1..pr6)
     (0.00, (0.0, 0.0, 0.0, 0.2, 0.6, 1.0)),
@@ -132,3 +132,43 @@ def cascade_disparity_loss(predictions: list[torch.Tensor], disparity: torch.Ten
         error = torch.nn.functional.smooth_l1_loss(prediction, disparity, reduction="none", beta=1.0)
         total = total + weight * (error * inside).sum() / count
     return total
+
+
+class ScheduledDisparityLoss:
+    """DispNet's training loss for :func:`course_lib.train.fit`, ``loss(model, batch)``:
+    :func:`multiscale_disparity_l1` of ``model.multiscale(left, right)`` against every pixel's
+    disparity, weighted by :data:`LOSS_WEIGHT_SCHEDULE` at the progress
+    ``min(1, step / total_steps)`` of the current optimizer step, and by :data:`FINAL_WEIGHTS`
+    in validation.
+
+    The step is the scheduler's count (``last_epoch``), which a resumed run restores. The cache
+    key sees only :meth:`describe` (the code, the schedule and the number of steps), not the
+    scheduler and optimizer objects behind it.
+    """
+
+    def __init__(self, scheduler: torch.optim.lr_scheduler.LRScheduler, total_steps: int):
+        self.scheduler, self.total_steps = scheduler, total_steps
+
+    def __call__(self, model, batch: dict) -> torch.Tensor:
+        weights = (scheduled_weights(min(1.0, self.scheduler.last_epoch / self.total_steps))
+                   if model.training else FINAL_WEIGHTS)
+        predictions = model.multiscale(batch["left"], batch["right"])
+        return multiscale_disparity_l1(predictions, batch["disparity"], None, weights)
+
+    def describe(self) -> dict:
+        return {"call": type(self).__call__, "total_steps": self.total_steps,
+                "schedule": LOSS_WEIGHT_SCHEDULE}
+
+
+class CascadeLoss:
+    """A cost-volume net's training loss for :func:`course_lib.train.fit`:
+    :func:`cascade_disparity_loss` of its ``model.multiscale(left, right)``, the
+    ``[refined, coarse]`` disparities, up to ``model.max_disparity`` (the same in training and
+    in validation)."""
+
+    def __call__(self, model, batch: dict) -> torch.Tensor:
+        return cascade_disparity_loss(model.multiscale(batch["left"], batch["right"]),
+                                      batch["disparity"], model.max_disparity)
+
+    def describe(self) -> dict:
+        return {"call": type(self).__call__, "weights": CASCADE_WEIGHTS}

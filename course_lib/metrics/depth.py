@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import torch
 
-from course_lib.losses.depth import depth_batch
+from course_lib.conventions import depth_batch
 
 __all__ = ["METRIC_NAMES", "LOWER_IS_BETTER", "EIGEN_CROP", "eigen_crop_mask", "median_scale",
            "depth_metrics"]

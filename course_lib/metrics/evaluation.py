@@ -31,9 +31,10 @@ from torch import nn
 
 from course_lib.metrics.depth import depth_metrics
 from course_lib.metrics.flow import endpoint_error
+from course_lib.tables import format_table
 
-__all__ = ["evaluate_flow", "predict_flow", "predict_depth", "evaluate_depth",
-           "at_lower_resolution"]
+__all__ = ["evaluate_flow", "flow_results_table", "predict_flow", "predict_depth", "evaluate_depth",
+           "at_lower_resolution", "predict_batches"]
 
 AVERAGES = ("pixel", "image")
 
@@ -146,6 +147,34 @@ def evaluate_flow(model_or_fn: nn.Module | Callable, dataset, *, mask: str = "va
         fl_value = (outliers[keep] / counts[keep]).mean()
     return {"epe": float(epe_value), "fl": float(fl_value), "samples": len(dataset),
             "seconds_per_sample": seconds / len(dataset)}
+
+
+def flow_results_table(results: dict[str, dict[str, dict]], title: str) -> str:
+    """``{dataset: {method: evaluate_flow(...)}}`` as one text table: a row per method, its EPE
+    (px) and Fl (%) on each dataset (``-`` where it was not run)."""
+    methods = list(dict.fromkeys(name for rows in results.values() for name in rows))
+    rows = [{"method": method, **{dataset: rows.get(method) for dataset, rows in results.items()}}
+            for method in methods]
+
+    def score(dataset, key, scale=1.0):
+        return lambda row: None if row[dataset] is None else scale * row[dataset][key]
+
+    columns = [("method", "method", "")]
+    for dataset in results:
+        columns += [(score(dataset, "epe"), f"{dataset} EPE", ".2f"),
+                    (score(dataset, "fl", 100.0), "Fl %", ".1f")]
+    return format_table(rows, columns, title=title)
+
+
+@torch.no_grad()
+def predict_batches(function: Callable, tensors, batch_size: int = 64) -> torch.Tensor:
+    """``function(*parts)`` on ``batch_size`` items of ``tensors`` (each ``(N, ...)``) at a
+    time, in order, the outputs concatenated along the first dimension (no gradients): e.g. a
+    flow net over all frame pairs of a drive, ``predict_batches(net, [image1, image2])``."""
+    outputs = []
+    for start in range(0, len(tensors[0]), batch_size):
+        outputs.append(function(*(tensor[start: start + batch_size] for tensor in tensors)))
+    return torch.cat(outputs)
 
 
 def at_lower_resolution(estimator: nn.Module | Callable, factor: int) -> Callable:

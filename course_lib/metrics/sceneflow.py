@@ -37,7 +37,8 @@ import torch
 
 from course_lib.metrics.flow import outlier_rate
 
-__all__ = ["MAPS", "REGIONS", "COLUMNS", "interpolate_background", "kitti_sceneflow_counts",
+__all__ = ["MAPS", "REGIONS", "COLUMNS", "interpolate_background", "fill_holes",
+           "kitti_sceneflow_counts",
            "kitti_rates", "kitti_sceneflow_errors"]
 
 MAPS = ("D1", "D2", "Fl", "SF")
@@ -73,6 +74,29 @@ def interpolate_background(values: torch.Tensor, known: torch.Tensor) -> torch.T
     rows_known = known.any(dim=-1, keepdim=True).expand(batch, height, width)
     filled = _fill_along(filled, rows_known, dim=-2, interior=False)
     return filled
+
+
+def fill_holes(disparity: torch.Tensor, has_estimate: torch.Tensor) -> torch.Tensor:
+    """A sparse disparity made dense by the classic *background* fill, ``(H, W) -> (H, W)``.
+
+    Every pixel without an estimate takes the nearest estimates to its left and right on its
+    row, :math:`\\hat d(x) = \\min(d(x_\\mathrm{left}), d(x_\\mathrm{right}))` (the smaller,
+    farther one; the nearest one at the start or end of a row): the holes of the left-right
+    check are occlusions, and an occluded pixel belongs to the background surface beside the
+    occluder. Rows with no estimate at all then take the same rule along their column, from
+    the nearest filled rows above and below. A map with no estimate anywhere becomes 0.
+
+    The difference from :func:`interpolate_background` (KITTI's devkit) is in those empty
+    rows only: the devkit copies the nearest estimated row into the empty rows at the top and
+    bottom but leaves an empty row *between* two estimated rows a hole (0); here it takes the
+    smaller of the rows above and below, so that every pixel of the dense map is an estimate.
+    """
+    if disparity.shape != has_estimate.shape or disparity.dim() != 2:
+        raise ValueError("fill_holes expects disparity and has_estimate of the same shape (H, W), "
+                         f"got {tuple(disparity.shape)} and {tuple(has_estimate.shape)}")
+    filled = _fill_along(disparity[None, None], has_estimate[None], dim=-1, interior=True)
+    rows_known = has_estimate.any(dim=-1, keepdim=True).expand_as(has_estimate)[None]
+    return _fill_along(filled, rows_known, dim=-2, interior=True)[0, 0]
 
 
 def _fill_along(values: torch.Tensor, known: torch.Tensor, dim: int,

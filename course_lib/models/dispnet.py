@@ -15,12 +15,13 @@ Encoder (Table 1)::
     - conv4a 3x3 512 /2 - conv4b 3x3 512 - conv5a 3x3 512 /2 - conv5b 3x3 512
     - conv6a 3x3 1024 /2 - conv6b 3x3 1024
 
-(FlowNet's conv3, conv3_1, ..., conv6_1 under DispNet's names; the layers are FlowNet's and
-are built by its helpers.) DispNetS stacks both RGB views into 6 input channels. DispNetC runs
-conv1 and conv2 on each view with shared weights, correlates the two conv2 maps at 1/4
-resolution with :func:`course_lib.models.correlation.correlation_1d` (``D = 40``, stride 1:
-``2D + 1 = 81`` channels, one per horizontal displacement), and concatenates the correlation
-with a 1x1 "redirect" convolution (64 channels) of the left conv2 before conv3a.
+(FlowNet's conv3, conv3_1, ..., conv6_1 under DispNet's names; the layers are FlowNet's,
+built by :mod:`course_lib.models.blocks`.) DispNetS stacks both RGB views into 6 input
+channels. DispNetC runs conv1 and conv2 on each view with shared weights, correlates the two
+conv2 maps at 1/4 resolution with :func:`course_lib.models.correlation.correlation_1d`
+(``D = 40``, stride 1: ``2D + 1 = 81`` channels, one per horizontal displacement), and
+concatenates the correlation with a 1x1 "redirect" convolution (64 channels) of the left conv2
+before conv3a.
 
 Decoder (Table 1): from conv6b up to 1/2 resolution; at level ``l`` (5 down to 1)
 ``iconv_l = conv3x3([upconv_l(x_{l+1}), up(pr_{l+1}), skip_l])`` and ``pr_l = conv3x3(iconv_l)``
@@ -58,14 +59,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from course_lib.conventions import DIV_DISPARITY
+from course_lib.models.blocks import (conv, he_initialise, lower_encoder, run_upper_encoder,
+                                      scaled_channels, upconv, upper_encoder)
 from course_lib.models.correlation import correlation_1d
-from course_lib.models.flownet import (TwoViewNet, _channels, _lower_encoder, _run_upper_encoder,
-                                       _upper_encoder, conv, normalize_pair, upconv)
+from course_lib.models.flownet import TwoViewNet, normalize_pair
 
-__all__ = ["SCALES", "ENCODER_CHANNELS", "DECODER_CHANNELS", "upsample_disparity", "DispNetDecoder",
-           "StereoNet", "DispNetS", "DispNetC"]
+__all__ = ["DISPNET_SCALES", "ENCODER_CHANNELS", "DECODER_CHANNELS", "upsample_disparity",
+           "DispNetDecoder", "DispNetBase", "DispNetS", "DispNetC"]
 
-SCALES = (2, 4, 8, 16, 32, 64)  # downsampling factor of each prediction, finest first
+DISPNET_SCALES = (2, 4, 8, 16, 32, 64)  # downsampling factor of each prediction, finest first
 ENCODER_CHANNELS = (64, 128, 256, 512, 512, 1024)  # conv1, conv2, conv3b ... conv6b at width 1
 DECODER_CHANNELS = (32, 64, 128, 256, 512)  # upconv1 ... upconv5 (and iconv1 ... iconv5)
 
@@ -89,7 +91,7 @@ class DispNetDecoder(nn.Module):
 
     def __init__(self, skip_channels: list[int], width: float = 1.0):
         super().__init__()
-        up = [_channels(c, width) for c in DECODER_CHANNELS]  # into levels 1..5
+        up = [scaled_channels(c, width) for c in DECODER_CHANNELS]  # into levels 1..5
         self.upconv = nn.ModuleList(
             upconv(skip_channels[5] if level == 4 else up[level + 1], up[level])
             for level in range(5))
@@ -111,29 +113,10 @@ class DispNetDecoder(nn.Module):
         return predictions
 
 
-def _initialise(module: nn.Module) -> None:
-    """He initialisation for the LeakyReLU(0.1) layers, zero biases, zero disparity predictors.
-
-    Zero predictors make an untrained net output disparity 0 everywhere: a calm start.
-    """
-    for layer in module.modules():
-        if isinstance(layer, (nn.Conv2d, nn.ConvTranspose2d)):
-            nn.init.kaiming_normal_(layer.weight, a=0.1, nonlinearity="leaky_relu")
-            if layer.bias is not None:
-                nn.init.zeros_(layer.bias)
-    for layer in module.modules():
-        if isinstance(layer, DispNetDecoder):
-            for predictor in layer.predict:
-                nn.init.zeros_(predictor.weight)
-                nn.init.zeros_(predictor.bias)
-
-
-class StereoNet(TwoViewNet):
-    """What both DispNets share (see :class:`course_lib.models.flownet.TwoViewNet`).
-
-    ``model(left, right)`` in training: ``[pr1, ..., pr6]`` in pixels / 20 (``div_disparity``),
-    finest first. In eval: ``(B, 1, H, W)`` positive disparity in pixels at the input resolution.
-    """
+class DispNetBase(TwoViewNet):
+    """What both DispNets share (:class:`~course_lib.models.flownet.TwoViewNet`): in training
+    ``[pr1, ..., pr6]`` in pixels / 20 (``div_disparity``), finest first; in eval ``(B, 1, H, W)``
+    positive disparity in pixels at the input resolution."""
 
     network = "DispNet"
     div_disparity = DIV_DISPARITY
@@ -142,30 +125,27 @@ class StereoNet(TwoViewNet):
         return upsample_disparity(finest, self.div_disparity)
 
 
-class DispNetS(StereoNet):
-    """DispNet "simple": both views stacked as one 6-channel input (Mayer et al. 2016, Table 1).
-
-    Args:
-        width: channel multiplier (1.0 = the paper's layer sizes).
-    """
+class DispNetS(DispNetBase):
+    """DispNet "simple": both views stacked as one 6-channel input (Mayer et al. 2016, Table 1);
+    ``width`` multiplies the paper's channels (1.0 = its layer sizes)."""
 
     def __init__(self, width: float = 1.0):
         super().__init__()
         self.width = width
-        self.lower = _lower_encoder(6, width)  # conv1, conv2, conv3a
-        self.upper = _upper_encoder(_channels(256, width), width)  # conv3b ... conv6b
-        self.decoder = DispNetDecoder([_channels(c, width) for c in ENCODER_CHANNELS], width)
-        _initialise(self)
+        self.lower = lower_encoder(6, width)  # conv1, conv2, conv3a
+        self.upper = upper_encoder(scaled_channels(256, width), width)  # conv3b ... conv6b
+        self.decoder = DispNetDecoder([scaled_channels(c, width) for c in ENCODER_CHANNELS], width)
+        he_initialise(self, zeroed=self.decoder.predict)
 
     def multiscale(self, left, right):
         inputs = torch.cat(normalize_pair(left, right), dim=1)
         conv1 = self.lower["conv1"](inputs)
         conv2 = self.lower["conv2"](conv1)
-        skips = _run_upper_encoder(self.upper, self.lower["conv3"](conv2), conv2)
+        skips = run_upper_encoder(self.upper, self.lower["conv3"](conv2), conv2)
         return self.decoder([conv1] + skips)
 
 
-class DispNetC(StereoNet):
+class DispNetC(DispNetBase):
     """DispNet with a 1D correlation layer (Mayer et al. 2016, Sec. 4, Table 1 "DispNetCorr1D").
 
     Args:
@@ -178,15 +158,15 @@ class DispNetC(StereoNet):
     def __init__(self, width: float = 1.0, max_displacement: int = 40):
         super().__init__()
         self.width, self.max_displacement = width, max_displacement
-        c1, c2, c3 = (_channels(c, width) for c in (64, 128, 256))
+        c1, c2, c3 = (scaled_channels(c, width) for c in (64, 128, 256))
         self.conv1, self.conv2 = conv(3, c1, 7, 2), conv(c1, c2, 5, 2)  # shared by both views
-        redirect = _channels(64, width)
+        redirect = scaled_channels(64, width)
         self.redirect = conv(c2, redirect, kernel=1)
         self.correlation_activation = nn.LeakyReLU(0.1)
         self.conv3 = conv(redirect + 2 * max_displacement + 1, c3, 5, 2)  # conv3a
-        self.upper = _upper_encoder(c3, width)  # conv3b ... conv6b
-        self.decoder = DispNetDecoder([_channels(c, width) for c in ENCODER_CHANNELS], width)
-        _initialise(self)
+        self.upper = upper_encoder(c3, width)  # conv3b ... conv6b
+        self.decoder = DispNetDecoder([scaled_channels(c, width) for c in ENCODER_CHANNELS], width)
+        he_initialise(self, zeroed=self.decoder.predict)
 
     def cost_volume(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """``(conv1, conv2, volume)`` of normalised views: the left view's conv1 and conv2
@@ -199,5 +179,5 @@ class DispNetC(StereoNet):
     def multiscale(self, left, right):
         conv1a, conv2a, volume = self.cost_volume(*normalize_pair(left, right))
         x = torch.cat([self.redirect(conv2a), self.correlation_activation(volume)], dim=1)
-        skips = _run_upper_encoder(self.upper, self.conv3(x), conv2a)
+        skips = run_upper_encoder(self.upper, self.conv3(x), conv2a)
         return self.decoder([conv1a] + skips)

@@ -12,7 +12,8 @@ Encoder (all convolutions followed by LeakyReLU(0.1); ``/2`` = stride 2)::
     - conv4 3x3 512 /2 - conv4_1 3x3 512 - conv5 3x3 512 /2 - conv5_1 3x3 512
     - conv6 3x3 1024 /2 - conv6_1 3x3 1024
 
-FlowNetS stacks both RGB frames into 6 input channels. FlowNetC runs conv1..conv3 on each
+The layers come from :mod:`course_lib.models.blocks`, shared with DispNet and the speed
+regressors. FlowNetS stacks both RGB frames into 6 input channels. FlowNetC runs conv1..conv3 on each
 frame with shared weights, correlates the two conv3 maps (:mod:`course_lib.models.correlation`,
 ``D = 20, s = 2`` on the 1/8 resolution: 441 channels), and concatenates the correlation with a
 1x1 "redirect" convolution (32 channels) of frame 1's conv3 before conv3_1.
@@ -53,32 +54,18 @@ from torch import nn
 
 from course_lib.conventions import DIV_FLOW
 from course_lib.geometry import backward_warp
+from course_lib.models.blocks import (conv, he_initialise, lower_encoder, run_upper_encoder,
+                                      scaled_channels, upconv, upper_encoder)
 from course_lib.models.correlation import correlation
 
-__all__ = ["MULTIPLE", "SCALES", "normalize_pair", "upsample_prediction", "TwoViewNet", "TwoFrameFlowNet",
-           "FlowNetS", "FlowNetC", "stacked_input", "FlowNet2CSS"]
+__all__ = ["MULTIPLE", "FLOWNET_SCALES", "normalize_pair", "upsample_prediction", "TwoViewNet",
+           "TwoFrameFlowNet", "FlowNetS", "FlowNetC", "stacked_input", "FlowNet2CSS"]
 
 MULTIPLE = 64  # six stride-2 layers: input sizes must be multiples of 2^6
-SCALES = (4, 8, 16, 32, 64)  # downsampling factor of each prediction, finest first
+FLOWNET_SCALES = (4, 8, 16, 32, 64)  # downsampling factor of each prediction, finest first
 
 
-# ----------------------------------------------------------------------------- building blocks
-
-def _channels(count: int, width: float) -> int:
-    return max(1, round(count * width))
-
-
-def conv(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
-    """Convolution with "same" padding, then LeakyReLU(0.1) as in FlowNet."""
-    return nn.Sequential(nn.Conv2d(in_channels, out_channels, kernel, stride, (kernel - 1) // 2),
-                         nn.LeakyReLU(0.1, inplace=True))
-
-
-def upconv(in_channels: int, out_channels: int) -> nn.Sequential:
-    """4x4 transposed convolution, stride 2 (doubles H and W), then LeakyReLU(0.1)."""
-    return nn.Sequential(nn.ConvTranspose2d(in_channels, out_channels, 4, 2, 1),
-                         nn.LeakyReLU(0.1, inplace=True))
-
+# ----------------------------------------------------------------- inputs, outputs, refinement
 
 def normalize_pair(image1: torch.Tensor, image2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Subtract the pair's per-channel mean (FlowNet 2.0's input normalisation).
@@ -98,50 +85,6 @@ def upsample_prediction(flow2: torch.Tensor, div_flow: float = DIV_FLOW) -> torc
     return div_flow * F.interpolate(flow2, scale_factor=4, mode="bilinear", align_corners=False)
 
 
-def _initialise(module: nn.Module) -> None:
-    """He initialisation for the LeakyReLU(0.1) layers, zero biases, zero flow predictors.
-
-    He init keeps the activations O(1) through the 20-odd layers; zero predictors make an
-    untrained net output zero flow instead of random flows of tens of pixels, a calm start.
-    """
-    for layer in module.modules():
-        if isinstance(layer, (nn.Conv2d, nn.ConvTranspose2d)):
-            nn.init.kaiming_normal_(layer.weight, a=0.1, nonlinearity="leaky_relu")
-            if layer.bias is not None:
-                nn.init.zeros_(layer.bias)
-    for layer in module.modules():
-        if isinstance(layer, Refinement):
-            for predictor in layer.predict:
-                nn.init.zeros_(predictor.weight)
-                nn.init.zeros_(predictor.bias)
-
-
-def _lower_encoder(in_channels: int, width: float) -> nn.ModuleDict:
-    """conv1, conv2, conv3: 1/2, 1/4 and 1/8 of the input resolution."""
-    c1, c2, c3 = (_channels(c, width) for c in (64, 128, 256))
-    return nn.ModuleDict({"conv1": conv(in_channels, c1, 7, 2), "conv2": conv(c1, c2, 5, 2),
-                          "conv3": conv(c2, c3, 5, 2)})
-
-
-def _upper_encoder(in_channels: int, width: float) -> nn.ModuleDict:
-    """conv3_1 to conv6_1: 1/8 down to 1/64 of the input resolution."""
-    c3, c4, c6 = (_channels(c, width) for c in (256, 512, 1024))
-    return nn.ModuleDict({
-        "conv3_1": conv(in_channels, c3),
-        "conv4": nn.Sequential(conv(c3, c4, 3, 2), conv(c4, c4)),     # conv4, conv4_1
-        "conv5": nn.Sequential(conv(c4, c4, 3, 2), conv(c4, c4)),     # conv5, conv5_1
-        "conv6": nn.Sequential(conv(c4, c6, 3, 2), conv(c6, c6)),     # conv6, conv6_1
-    })
-
-
-def _run_upper_encoder(layers: nn.ModuleDict, x: torch.Tensor, conv2: torch.Tensor) -> list:
-    """The skip features ``[conv2, conv3_1, conv4_1, conv5_1, conv6_1]``, finest first."""
-    features = [conv2, layers["conv3_1"](x)]
-    for name in ("conv4", "conv5", "conv6"):
-        features.append(layers[name](features[-1]))
-    return features
-
-
 class Refinement(nn.Module):
     """FlowNet's expanding part: flow predictions at 1/64 ... 1/4 with skip connections.
 
@@ -155,7 +98,7 @@ class Refinement(nn.Module):
 
     def __init__(self, skip_channels: list[int], width: float = 1.0):
         super().__init__()
-        up_channels = [_channels(c, width) for c in (64, 128, 256, 512)]  # into levels 2..5
+        up_channels = [scaled_channels(c, width) for c in (64, 128, 256, 512)]  # into levels 2..5
         in_channels = [skip_channels[4]]  # x_6 = conv6_1
         for level in (5, 4, 3, 2):  # x_level = [skip, upconv(x_{level+1}), up(flow_{level+1})]
             in_channels.insert(0, skip_channels[level - 2] + up_channels[level - 2] + 2)
@@ -222,11 +165,9 @@ class TwoViewNet(nn.Module):
 
 
 class TwoFrameFlowNet(TwoViewNet):
-    """What every FlowNet shares (see :class:`TwoViewNet`).
-
-    Training forward: ``[flow2, ..., flow6]`` in pixels / 20 (``div_flow``), finest first.
-    Eval forward: ``(B, 2, H, W)`` flow in pixels at the input resolution.
-    """
+    """What every FlowNet shares (:class:`TwoViewNet`): in training ``[flow2, ..., flow6]`` in
+    pixels / 20 (``div_flow``), finest first; in eval ``(B, 2, H, W)`` flow in pixels at the
+    input resolution."""
 
     network = "FlowNet"
     div_flow = DIV_FLOW
@@ -246,16 +187,16 @@ class FlowNetS(TwoFrameFlowNet):
     def __init__(self, width: float = 1.0, in_channels: int = 6):
         super().__init__()
         self.width, self.in_channels = width, in_channels
-        self.lower = _lower_encoder(in_channels, width)
-        self.upper = _upper_encoder(_channels(256, width), width)
-        skips = [_channels(c, width) for c in (128, 256, 512, 512, 1024)]
+        self.lower = lower_encoder(in_channels, width)
+        self.upper = upper_encoder(scaled_channels(256, width), width)
+        skips = [scaled_channels(c, width) for c in (128, 256, 512, 512, 1024)]
         self.refinement = Refinement(skips, width)
-        _initialise(self)
+        he_initialise(self, zeroed=self.refinement.predict)
 
     def predict(self, inputs: torch.Tensor) -> list[torch.Tensor]:
         """``inputs (B, in_channels, H, W)``, already normalised -> ``[flow2, ..., flow6]``."""
         conv2 = self.lower["conv2"](self.lower["conv1"](inputs))
-        skips = _run_upper_encoder(self.upper, self.lower["conv3"](conv2), conv2)
+        skips = run_upper_encoder(self.upper, self.lower["conv3"](conv2), conv2)
         return self.refinement(skips)
 
     def multiscale(self, image1, image2):
@@ -274,15 +215,15 @@ class FlowNetC(TwoFrameFlowNet):
     def __init__(self, width: float = 1.0, max_displacement: int = 20, stride: int = 2):
         super().__init__()
         self.width, self.max_displacement, self.stride = width, max_displacement, stride
-        self.lower = _lower_encoder(3, width)  # applied to each frame, shared weights
-        redirect = _channels(32, width)
-        self.redirect = conv(_channels(256, width), redirect, kernel=1)
+        self.lower = lower_encoder(3, width)  # applied to each frame, shared weights
+        redirect = scaled_channels(32, width)
+        self.redirect = conv(scaled_channels(256, width), redirect, kernel=1)
         displacements = (2 * max_displacement // stride + 1) ** 2
         self.correlation_activation = nn.LeakyReLU(0.1)
-        self.upper = _upper_encoder(redirect + displacements, width)
-        skips = [_channels(c, width) for c in (128, 256, 512, 512, 1024)]
+        self.upper = upper_encoder(redirect + displacements, width)
+        skips = [scaled_channels(c, width) for c in (128, 256, 512, 512, 1024)]
         self.refinement = Refinement(skips, width)
-        _initialise(self)
+        he_initialise(self, zeroed=self.refinement.predict)
 
     def features(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One frame's ``(conv2, conv3)`` features at 1/4 and 1/8 resolution."""
@@ -295,7 +236,7 @@ class FlowNetC(TwoFrameFlowNet):
         _, conv3b = self.features(image2)
         volume = correlation(conv3a, conv3b, self.max_displacement, self.stride)
         x = torch.cat([self.redirect(conv3a), self.correlation_activation(volume)], dim=1)
-        return self.refinement(_run_upper_encoder(self.upper, x, conv2a))
+        return self.refinement(run_upper_encoder(self.upper, x, conv2a))
 
     def multiscale(self, image1, image2):
         return self.predict(*normalize_pair(image1, image2))

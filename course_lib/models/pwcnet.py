@@ -46,8 +46,9 @@ import torch
 from torch import nn
 
 from course_lib.geometry import backward_warp
+from course_lib.models.blocks import conv, he_initialise
 from course_lib.models.correlation import correlation
-from course_lib.models.flownet import TwoFrameFlowNet, conv, normalize_pair
+from course_lib.models.flownet import TwoFrameFlowNet, normalize_pair
 
 __all__ = ["PYRAMID_CHANNELS", "CONTEXT_DILATIONS", "cosine_volume", "PWCNet"]
 
@@ -121,18 +122,7 @@ class PWCNet(TwoFrameFlowNet):
                 nn.LeakyReLU(0.1, inplace=True)))
             previous = context_channels
         self.context = nn.Sequential(*context, nn.Conv2d(previous, 2, 3, 1, 1))
-        self._initialise()
-
-    def _initialise(self) -> None:
-        """He initialisation for the LeakyReLU(0.1) layers; flow predictors start at zero."""
-        for layer in self.modules():
-            if isinstance(layer, (nn.Conv2d, nn.ConvTranspose2d)):
-                nn.init.kaiming_normal_(layer.weight, a=0.1, nonlinearity="leaky_relu")
-                if layer.bias is not None:
-                    nn.init.zeros_(layer.bias)
-        for predictor in [e.predict for e in self.estimators] + [self.context[-1]]:
-            nn.init.zeros_(predictor.weight)
-            nn.init.zeros_(predictor.bias)
+        he_initialise(self, zeroed=[e.predict for e in self.estimators] + [self.context[-1]])
 
     def pyramid_features(self, image: torch.Tensor) -> list[torch.Tensor]:
         """Features at 1/2, 1/4, ..., 1/2^L (finest first)."""

@@ -27,11 +27,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from course_lib.conventions import DIV_FLOW
 from course_lib.geometry import backward_warp
-from course_lib.models.flownet import DIV_FLOW, TwoFrameFlowNet, conv
+from course_lib.models.blocks import conv, he_initialise
 
 __all__ = ["SceneFlowNet", "SceneFlowRefinement", "apply_correction", "disparity_as_flow",
-           "refinement_inputs", "warping_errors"]
+           "refinement_inputs", "warping_errors", "base_maps"]
 
 
 def disparity_as_flow(disparity: torch.Tensor) -> torch.Tensor:
@@ -86,11 +87,7 @@ class SceneFlowRefinement(nn.Module):
         self.decode2 = conv(c3 + c2, c2)
         self.decode1 = conv(c2 + c1, c1)
         self.predict = nn.Conv2d(c1, 4, 3, 1, 1)
-        for layer in self.modules():
-            if isinstance(layer, nn.Conv2d):
-                nn.init.kaiming_normal_(layer.weight, a=0.1, nonlinearity="leaky_relu")
-                nn.init.zeros_(layer.bias)
-        nn.init.zeros_(self.predict.weight)
+        he_initialise(self, zeroed=[self.predict])
 
     def forward(self, left1, right1, left2, right2, maps: dict) -> dict:
         """``maps``: ``flow (B, 2, H, W)``, ``disp1, disp2 (B, 1, H, W)`` -> the refined maps."""
@@ -106,6 +103,11 @@ class SceneFlowRefinement(nn.Module):
         y2 = self.decode2(torch.cat([up, x2], dim=1))
         up = F.interpolate(y2, size=x1.shape[-2:], mode="bilinear", align_corners=False)
         return DIV_FLOW * self.predict(self.decode1(torch.cat([up, x1], dim=1)))
+
+    def refine(self, inputs: torch.Tensor, maps: dict) -> dict:
+        """The refined maps from inputs computed beforehand (:func:`refinement_inputs`, as the
+        refinement's training set keeps them): ``maps`` + :meth:`correction` of the inputs."""
+        return apply_correction(maps, self.correction(inputs))
 
 
 def refinement_inputs(left1, right1, left2, right2, maps: dict) -> torch.Tensor:
@@ -163,3 +165,15 @@ class SceneFlowNet(nn.Module):
         if self.refinement is None:
             return maps
         return self.refinement(left1, right1, left2, right2, maps)
+
+
+@torch.no_grad()
+def base_maps(model: SceneFlowNet, sample: dict) -> dict:
+    """What the refinement learns from, for one sample (images ``(3, H, W)``): the frozen
+    pipeline's maps ``model.base(...)``, ``flow (2, H, W)``, ``disp1, disp2 (1, H, W)``, and
+    its inputs ``inputs (10, H, W)`` (:func:`refinement_inputs`)."""
+    images = [sample[key][None] for key in ("left1", "right1", "left2", "right2")]
+    maps = model.base(*images)
+    inputs = refinement_inputs(*images, maps)
+    return {"inputs": inputs[0], "flow": maps["flow"][0], "disp1": maps["disp1"][0],
+            "disp2": maps["disp2"][0]}

@@ -7,8 +7,8 @@ predicts about the mean-prediction baseline and training only has to learn the d
 * :class:`NvidiaSpeedNet`: Bojarski et al. 2016, "End to End Learning for Self-Driving Cars",
   Fig. 4: five convolutions (24, 36, 48 at 5x5 stride 2; 64, 64 at 3x3) and fully connected
   layers of 100, 50, 10 and 1 units, on a 66 x 220 input. The speed paper feeds it the HSV
-  picture of Farneback flow (:func:`course_lib.speed.hsv_flow_picture`); here it also reads the
-  raw two-channel flow, divided by one fixed ``input_scale`` so that the magnitude survives.
+  picture of Farneback flow; here it also reads the raw two-channel flow, divided by one fixed
+  scale so that the magnitude survives (both: :mod:`course_lib.models.speed_regressors`).
 * :class:`FlowSpeedNet`: the FlowNet encoders of notebook 03 (:mod:`course_lib.models.flownet`)
   on the two frames, with a regression head on the coarsest features (conv6_1); optionally
   with the inverse depth ``1 / Z`` of frame 1 as an extra input channel.
@@ -20,10 +20,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from course_lib.models.blocks import (conv, lower_encoder, run_upper_encoder, scaled_channels,
+                                      upper_encoder)
 from course_lib.models.correlation import correlation
-from course_lib.models.flownet import (MULTIPLE, FlowNetC, FlowNetS, _channels,
-                                       _lower_encoder, _run_upper_encoder, _upper_encoder, conv,
-                                       normalize_pair, stacked_input, upsample_prediction)
+from course_lib.models.flownet import (MULTIPLE, FlowNetC, FlowNetS, normalize_pair, stacked_input,
+                                       upsample_prediction)
 
 __all__ = ["INVERSE_DEPTH_UNIT", "ENCODERS", "NvidiaSpeedNet", "FlowSpeedNet"]
 
@@ -59,7 +60,7 @@ class NvidiaSpeedNet(nn.Module):
     def __init__(self, in_channels: int = 3, input_size=(66, 220), width: float = 1.0,
                  input_scale: float = 1.0, initial_speed: float = 0.0):
         super().__init__()
-        c = [_channels(n, width) for n in (24, 36, 48, 64, 64)]
+        c = [scaled_channels(n, width) for n in (24, 36, 48, 64, 64)]
         self.input_size, self.input_scale = tuple(input_size), input_scale
         self.features = nn.Sequential(
             nn.Conv2d(in_channels, c[0], 5, 2), nn.ELU(), nn.Conv2d(c[0], c[1], 5, 2), nn.ELU(),
@@ -101,19 +102,19 @@ class FlowSpeedNet(nn.Module):
         self.encoder, self.depth, self.width = encoder, depth, width
         extra = 1 if depth else 0
         if encoder == "C":
-            self.lower = _lower_encoder(3, width)
-            redirect = _channels(32, width)
-            self.redirect = conv(_channels(256, width), redirect, kernel=1)
+            self.lower = lower_encoder(3, width)
+            redirect = scaled_channels(32, width)
+            self.redirect = conv(scaled_channels(256, width), redirect, kernel=1)
             self.max_displacement = max_displacement
             displacements = (2 * max_displacement + 1) ** 2
-            self.upper = _upper_encoder(redirect + displacements + extra, width)
+            self.upper = upper_encoder(redirect + displacements + extra, width)
         else:
             if encoder == "CSS":
                 self.flownetc = FlowNetC(width, max_displacement, stride=1)
                 self.flownets = FlowNetS(width, in_channels=12)
-            self.lower = _lower_encoder((12 if encoder == "CSS" else 6) + extra, width)
-            self.upper = _upper_encoder(_channels(256, width), width)
-        self.head = _regression_head(2 * _channels(1024, width), [64], initial_speed)
+            self.lower = lower_encoder((12 if encoder == "CSS" else 6) + extra, width)
+            self.upper = upper_encoder(scaled_channels(256, width), width)
+        self.head = _regression_head(2 * scaled_channels(1024, width), [64], initial_speed)
 
     def load_flow_stage(self, flow_net: FlowNetC) -> None:
         """Use a trained FlowNetC as the CSS stack's first stage, frozen."""
@@ -153,13 +154,13 @@ class FlowSpeedNet(nn.Module):
             parts = [self.redirect(conv3a), volume]
             if depth is not None:
                 parts.append(F.interpolate(depth, size=conv3a.shape[-2:], mode="area"))
-            features = _run_upper_encoder(self.upper, torch.cat(parts, dim=1), conv2a)
+            features = run_upper_encoder(self.upper, torch.cat(parts, dim=1), conv2a)
         else:
             inputs = (self._stacked_flow_input(image1, image2) if self.encoder == "CSS"
                       else torch.cat([image1, image2], dim=1))
             if depth is not None:
                 inputs = torch.cat([inputs, depth], dim=1)
             conv2 = self.lower["conv2"](self.lower["conv1"](inputs))
-            features = _run_upper_encoder(self.upper, self.lower["conv3"](conv2), conv2)
+            features = run_upper_encoder(self.upper, self.lower["conv3"](conv2), conv2)
         pooled = F.adaptive_avg_pool2d(features[-1], (1, 2)).flatten(1)
         return self.head(pooled)[:, 0]

@@ -21,7 +21,7 @@ from course_lib.planning.grids import inflate
 from course_lib.planning.occupancy import OccupancyGrid, far_goal, grid_from_depth
 from course_lib.planning.search import grid_search
 
-__all__ = ["DepthPlan", "plan_on_depth", "compare_plans", "format_comparison"]
+__all__ = ["DepthPlan", "plan_on_depth", "compare_plans", "COMPARISON_COLUMNS"]
 
 
 @dataclass
@@ -109,11 +109,10 @@ def compare_plans(plans: dict[str, list[DepthPlan]], truth: str) -> list[dict]:
     return rows
 
 
-def format_comparison(rows: list[dict]) -> str:
-    """The rows of :func:`compare_plans` as a text table."""
-    lines = [f"{'depth source':<24}{'occupied IoU':>13}{'plans':>8}{'mean length m':>15}"
-             f"{'vs true':>9}{'unsafe':>8}"]
-    for row in rows:
-        lines.append(f"{row['source']:<24}{row['IoU']:>13.2f}{row['found']:>4}/{row['rooms']:<3}"
-                     f"{row['length']:>15.2f}{row['length_ratio']:>9.2f}{row['unsafe']:>8}")
-    return "\n".join(lines)
+COMPARISON_COLUMNS = [
+    ("source", "depth source", ""), ("IoU", "occupied IoU", ".2f"),
+    (lambda row: f"{row['found']}/{row['rooms']}", "plans", ""),
+    ("length", "mean length m", ".2f"), ("length_ratio", "vs true", ".2f"),
+    ("unsafe", "unsafe", "d"),
+]
+"""The columns of :func:`compare_plans`'s rows for :func:`course_lib.tables.format_table`."""

@@ -22,7 +22,7 @@ from scipy import ndimage
 
 from course_lib.planning.search import breadth_first, grid_search
 
-__all__ = ["PLANNERS", "wall_grid", "reachable", "time_planners", "format_table"]
+__all__ = ["PLANNERS", "wall_grid", "reachable", "time_planners", "TIMING_COLUMNS"]
 
 PLANNERS: dict[str, Callable] = {  # planner(grid, start, goal) -> SearchResult
     "BFS (fewest moves)": partial(breadth_first, connectivity=8),
@@ -91,12 +91,9 @@ def time_planners(sizes, planners=None, density: float = 0.2, seed: int = 0,
     return rows
 
 
-def format_table(rows: list[dict]) -> str:
-    """The rows of :func:`time_planners` as a fixed-width text table."""
-    lines = [f"{'grid':>11}  {'planner':<28}{'wall ms':>9}{'CPU ms':>9}{'expanded':>10}"
-             f"{'cost':>9}{'cost/opt':>9}"]
-    for row in rows:
-        lines.append(f"{row['size']:>5} x{row['size']:>5}  {row['planner']:<28}{row['ms']:>9.1f}"
-                     f"{row['cpu_ms']:>9.1f}{row['expanded']:>10,}{row['cost']:>9.1f}"
-                     f"{row['ratio']:>9.3f}")
-    return "\n".join(lines)
+TIMING_COLUMNS = [
+    (lambda row: f"{row['size']} x {row['size']}", "grid", ""), ("planner", "planner", ""),
+    ("ms", "wall ms", ".1f"), ("cpu_ms", "CPU ms", ".1f"), ("expanded", "expanded", ",d"),
+    ("cost", "cost", ".1f"), ("ratio", "cost/opt", ".3f"),
+]
+"""The columns of :func:`time_planners`'s rows for :func:`course_lib.tables.format_table`."""

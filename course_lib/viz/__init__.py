@@ -12,7 +12,8 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "depth": ["show_depth_predictions", "plot_row_profiles", "shared_depth_limit"],
     "images": ["show_images", "show_feature_maps", "plot_confusion_matrix", "to_numpy_image"],
     "training": ["plot_history"],
-    "planning": ["show_grid_search", "show_occupancy", "show_path_on_image", "show_roadmap", "show_tree"],
+    "planning": ["show_grid_search", "show_occupancy", "show_path_on_image", "show_roadmap", "show_tree",
+                 "plot_length_curves"],
     "detection": ["draw_boxes", "plot_precision_recall", "show_detections"],
     "sceneflow": ["plot_birds_eye", "plot_point_cloud", "plot_sceneflow_rows"],
 })

@@ -11,25 +11,28 @@ from __future__ import annotations
 
 from torch import nn
 
-from course_lib.experiments.depth import (depth_data, depth_settings, depth_sizes, run_name,
-                                          train_depth_model)
+from course_lib.experiments import depth
 from course_lib.train import History
 
-__all__ = ["RUNS", "train_all", "train_unet"]
+__all__ = ["RUNS", "settings", "train_all", "train_unet"]
 
-RUNS = (run_name("UNet", "L1"),)
+RUNS = (depth.run_name("UNet", "L1"),)
 """Checkpoint names of the notebook's runs: notebook 04's first run."""
 
 
-def train_unet(processes: int = 1, **fit_options) -> tuple[nn.Module, History]:
+def settings() -> depth.DepthSettings:
+    """Notebook 04's settings of the active preset, on its rendered rooms (``IndoorScenes``)."""
+    return depth.settings(synthetic=True)
+
+
+def train_unet(**fit_options) -> tuple[nn.Module, History]:
     """Notebook 04's UNet with the L1 loss, on its rendered rooms; ``(model, history)``."""
-    sizes = depth_sizes()
-    data = depth_data(sizes, synthetic=True)
-    return train_depth_model("UNet", "L1", data.train_set, data.val_set,
-                             depth_settings(sizes, data.source), processes=processes,
-                             **fit_options)
+    chosen = settings()
+    data = depth.depth_data(chosen)
+    return depth.train_depth_model("UNet", "L1", data.train_set, data.val_set, chosen,
+                                   **fit_options)
 
 
-def train_all(processes: int = 1, **fit_options) -> dict[str, nn.Module]:
+def train_all(**fit_options) -> dict[str, nn.Module]:
     """Train (or reload) the notebook's one run; ``{"UNet": model}``."""
-    return {"UNet": train_unet(processes, **fit_options)[0]}
+    return {"UNet": train_unet(**fit_options)[0]}
