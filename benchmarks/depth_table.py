@@ -29,8 +29,8 @@ def main(argv=None) -> None:
     chosen = settings(seed=args.seed)
     data = depth_data(chosen)
     config.print_sizes(seed=args.seed, size=chosen.size,
-                    n_train=chosen.n_train, n_test=chosen.n_test, width=chosen.width,
-                    epochs=chosen.epochs, threads=torch.get_num_threads())
+                       n_train=chosen.n_train, n_test=chosen.n_test, width=chosen.width,
+                       epochs=chosen.epochs, threads=torch.get_num_threads())
     comparison = compare_models(data, chosen)
     print("\n" + comparison.report_table() + "\n")
     print(comparison.loss_table("rmse") + "\n")

@@ -31,7 +31,7 @@ def main() -> None:
     config.seed_everything(0)
     settings = experiment.settings()  # the notebook's drive and schedule
     config.print_sizes(size=settings.size, num_frames=settings.num_frames, width=settings.width,
-                    threads=torch.get_num_threads())
+                       threads=torch.get_num_threads())
     started = time.perf_counter()
     _, data = experiment.drive_data(settings)
     print(f"rendered {len(data)} items with Farneback and DIS flow in "

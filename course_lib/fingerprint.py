@@ -195,13 +195,32 @@ def _submodules(package: str) -> list[str]:
 
 def _imported_name(base: str, name: str) -> str:
     """The module that ``from base import name`` reads: ``base.name`` when that is a module,
-    else the course_lib module that defines the object ``name`` (a re-export points to its
-    definition), else ``base`` itself."""
+    else the course_lib module that defines the function or class ``name`` (a re-export points
+    to its definition), else, for a constant that a package re-exports, the first of its
+    submodules whose code assigns ``name``, else ``base`` itself."""
     if _module_file(f"{base}.{name}") is not None:
         return f"{base}.{name}"
     value = getattr(importlib.import_module(base), name, None)
     defined_in = getattr(value, "__module__", None) if callable(value) else None
-    return defined_in if defined_in and _is_course_module(defined_in) else base
+    if defined_in and _is_course_module(defined_in):
+        return defined_in
+    assigning = [module for module in _submodules(base) if name in _assigned_names(module)]
+    return assigning[0] if assigning else base
+
+
+@functools.lru_cache(maxsize=None)
+def _assigned_names(module: str) -> frozenset[str]:
+    """The names that the top level of ``module``'s code assigns (its constants)."""
+    file = _module_file(module)
+    if file is None:
+        return frozenset()
+    names = set()
+    for node in ast.parse(_read_source(file)).body:
+        targets = node.targets if isinstance(node, ast.Assign) else (
+            [node.target] if isinstance(node, ast.AnnAssign) else [])
+        for target in targets:
+            names |= {n.id for n in ast.walk(target) if isinstance(n, ast.Name)}
+    return frozenset(names)
 
 
 def _course_imports(name: str, tree: ast.AST, is_package: bool) -> set[str]:
@@ -263,6 +282,7 @@ def import_closure(module: str) -> list[str]:
 def forget_code() -> None:
     """Read course_lib's code again at the next :func:`code_digest` (after editing it)."""
     _module_code.cache_clear()
+    _assigned_names.cache_clear()
     code_digest.cache_clear()
 
 

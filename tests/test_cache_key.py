@@ -356,3 +356,14 @@ def test_the_closure_of_a_flow_run_holds_its_layers_and_nothing_unrelated():
             "course_lib.synthetic.flying_shapes"} <= set(closure)
     assert not [name for name in closure
                 if name.split(".")[1] in ("planning", "detection", "viz")]
+
+
+def test_a_constant_read_through_a_package_face_keys_its_own_module_only(checkout):
+    # experiments.depth reads CODE_BETA as ``from course_lib.losses import CODE_BETA``: the
+    # key follows losses/depth.py, which assigns it, not every module of course_lib.losses.
+    before = fingerprint.code_digest("course_lib.experiments.depth")
+    checkout("course_lib.losses.disparity", in_function("scheduled_weights", new_statement))
+    assert fingerprint.code_digest("course_lib.experiments.depth") == before
+    checkout("course_lib.losses.depth",
+             lambda source: source.replace("CODE_BETA = 1.0", "CODE_BETA = 0.5"))
+    assert fingerprint.code_digest("course_lib.experiments.depth") != before

@@ -7,7 +7,6 @@ import http.server
 import importlib.util
 import io as bytes_io
 import json
-import os
 import socket
 import struct
 import subprocess

@@ -5,7 +5,7 @@ import functools
 import pytest
 import torch
 
-from course_lib.models.resnet import load_weights, resnet18, resnet34, resnet50
+from course_lib.models.resnet import resnet18, resnet34, resnet50
 
 # Published totals (torchvision model documentation, "num_params").
 PUBLISHED_PARAMETERS = {resnet18: 11_689_512, resnet34: 21_797_672, resnet50: 25_557_032}

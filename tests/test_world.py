@@ -1,9 +1,6 @@
 """The ray-cast world against closed forms, scipy, and its own physical consistency."""
 
-import math
-
 import numpy as np
-import pytest
 import torch
 from scipy import ndimage
 

@@ -35,4 +35,3 @@ def to_uint8_grey(image: torch.Tensor) -> np.ndarray:
     """The 8-bit grey image OpenCV's flow and stereo functions expect, ``uint8 (H, W)``:
     ``round(255 * g)`` clipped to ``0 ... 255``, with ``g`` the :func:`to_grey` image."""
     return np.clip(np.round(to_grey(image) * 255), 0, 255).astype(np.uint8)
-

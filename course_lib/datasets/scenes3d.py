@@ -284,7 +284,6 @@ class SceneFlowScenes(_RenderedDataset):
             "depth": left1.depth.float(), "camera": camera}, rng)
 
 
-
 class DrivingSequence(ProceduralDataset):
     """One continuous dashcam drive down a four-lane road, for speed estimation (comma.ai-like).
 

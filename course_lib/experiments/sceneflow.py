@@ -19,7 +19,7 @@ from course_lib import config
 from course_lib.datasets import KeptSamples, RefinementCrops, SceneFlowScenes
 from course_lib.datasets.procedural import HardShare
 from course_lib.experiments.stereo import (FLYINGTHINGS_TRAIN, HARD_CAMERA, StereoSettings,
-                                          split_scenes, train_stereo_net)
+                                           split_scenes, train_stereo_net)
 from course_lib.fingerprint import weights_digest
 from course_lib.losses import multiscale_epe, refinement_loss
 from course_lib.metrics import epe

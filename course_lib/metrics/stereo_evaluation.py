@@ -35,6 +35,7 @@ from course_lib.tables import format_table
 __all__ = ["StereoMethod", "dense_method", "evaluate_stereo", "STEREO_COLUMNS", "stereo_table",
            "evaluate_kitti_stereo", "KITTI_STEREO_COLUMNS"]
 
+
 class StereoMethod(Protocol):
     """What the evaluations call: ``method(left, right) -> (disparity, has_estimate)``."""
 
