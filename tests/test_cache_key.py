@@ -15,7 +15,7 @@ import pytest
 import torch
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
-from cache_helpers import edited_checkout, in_function, new_comment, new_docstring, new_statement
+from cache_helpers import in_function, new_comment, new_docstring, new_statement
 from course_lib import fingerprint
 from course_lib.datasets import StereoScenes
 from course_lib.fingerprint import describe, describe_data, key_of
@@ -280,13 +280,6 @@ def notebook_flow_loss(model, batch):
     scales = model(batch["image1"], batch["image2"])
     return {"loss": multiscale_epe(scales, batch["flow"], batch["valid"]),
             "epe": epe(scales[0], batch["flow"], batch["valid"])}
-
-
-@pytest.fixture
-def checkout(monkeypatch):
-    """``edit(module, change)``: the key sees ``module``'s source as ``change(source)``."""
-    yield edited_checkout(monkeypatch)
-    fingerprint.forget_code()
 
 
 def test_normalised_code_ignores_docstrings_comments_and_layout_but_not_code():

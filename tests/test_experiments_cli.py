@@ -10,15 +10,14 @@ import tarfile
 
 import pytest
 
-from course_lib import fingerprint
 from course_lib.experiments.archive import ImportRefused, export_cache, import_cache, main
 from course_lib.experiments import NOTEBOOKS, experiment
 from course_lib.experiments import __main__ as command_line
 from course_lib.experiments import flow
 from course_lib.train import dry_run
 
-from cache_helpers import (as_rank_0_of, edited_checkout, in_function, new_comment, new_docstring,
-                           new_statement, trap_training)
+from cache_helpers import (as_rank_0_of, in_function, new_comment, new_docstring, new_statement,
+                           trap_training)
 
 
 def small_settings(**changes):
@@ -216,18 +215,16 @@ def test_a_repeated_speed_log_drives_the_same_speeds_one_period_later():
 
 
 def test_an_archive_imports_into_a_checkout_that_differs_only_in_docs(trained_archive, tmp_path,
-                                                                       monkeypatch):
+                                                                       monkeypatch, checkout):
     """The instructor's archive was keyed by this checkout's code; the student's checkout has
     reworded docstrings and comments in the flow runs' code: the keys, and the import, hold.
     A change of what the code computes is refused."""
-    edit = edited_checkout(monkeypatch)
-    edit("course_lib.metrics.flow", in_function("epe", new_docstring))
-    edit("course_lib.experiments.flow", in_function("flow_loss", new_docstring))
-    edit("course_lib.models.correlation", new_comment)
+    checkout("course_lib.metrics.flow", in_function("epe", new_docstring))
+    checkout("course_lib.experiments.flow", in_function("flow_loss", new_docstring))
+    checkout("course_lib.models.correlation", new_comment)
     use_root(monkeypatch, tmp_path / "student")
     assert len(import_cache(trained_archive)) == len(flow.RUNS)
     use_root(monkeypatch, tmp_path / "other student")
-    edit("course_lib.metrics.flow", in_function("epe", new_statement))
+    checkout("course_lib.metrics.flow", in_function("epe", new_statement))
     with pytest.raises(ImportRefused, match="another configuration.*notebook 03"):
         import_cache(trained_archive)
-    fingerprint.forget_code()
