@@ -36,6 +36,8 @@ from __future__ import annotations
 import os
 import random
 import re
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +50,7 @@ __all__ = ["PRESETS", "DEFAULT_PRESET", "DEVICES", "RETRAIN_WORDS", "preset", "c
 PRESETS = ("tiny", "class", "full")
 DEFAULT_PRESET = "class"
 DEVICES = ("cpu", "cuda", "cuda:N", "mps")
-_DEVICE_NAME = re.compile(r"cpu|mps|cuda(?::\d+)?")
+_DEVICE_NAME = re.compile(r"cpu|mps|cuda(?::(?:0|[1-9][0-9]{0,2}))?")
 RETRAIN_WORDS = {"1": True, "true": True, "yes": True, "on": True,
                  "0": False, "false": False, "no": False, "off": False, "": False}
 _resolved_roots: dict[str, Path] = {}  # COURSE_DATA as given -> the absolute path it meant
@@ -82,6 +84,28 @@ def keeps_rendered_data() -> bool:
     the fly every epoch by :func:`loader_workers` processes (full: a source-sized set of
     float32 samples, e.g. 22,232 Flying Chairs-sized pairs, would need about 100 GB)."""
     return preset() != "full"
+
+
+def stores_rendered_data() -> bool:
+    """Whether a kept training set is also stored on disk, under ``data_root() / "rendered"``,
+    and reused by a fresh kernel instead of rendered again (class only: tiny renders in a
+    moment and its tests must render, full keeps nothing: see :func:`keeps_rendered_data`),
+    except inside :func:`storing_paused`."""
+    return preset() == "class" and not _storing_paused.get()
+
+
+_storing_paused = ContextVar("storing_paused", default=False)
+
+
+@contextmanager
+def storing_paused():
+    """Inside this block no kept set renders its samples to store them (it produces only those
+    asked for): ``course_lib.train.dry_run`` plans runs from two batches each."""
+    token = _storing_paused.set(True)
+    try:
+        yield
+    finally:
+        _storing_paused.reset(token)
 
 
 def loader_workers() -> int:

@@ -14,12 +14,16 @@ machine). :func:`course_lib.train.fit` reads them through :func:`context`, and t
 * sums the loss and metrics of all processes (:func:`all_sum`), so every rank records the
   same ``History`` and makes the same early-stopping decision.
 
-Only rank 0 shows progress bars and writes checkpoints; the others wait at a barrier.
+Only rank 0 shows progress bars and writes checkpoints; the others wait at a barrier. The
+process group joined here is left again when the process exits (:func:`leave_process_group`):
+a process that exits while gloo's threads still run is aborted by the C++ runtime
+("terminate called without an active exception"), and torchrun then stops every rank.
 Without these variables (a notebook, a plain ``python`` run) nothing here does anything.
 """
 
 from __future__ import annotations
 
+import atexit
 import os
 from dataclasses import dataclass
 
@@ -28,7 +32,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Subset
 
 __all__ = ["Context", "all_sum", "barrier", "broadcast_int", "check_training_loader", "context",
-           "shard_for_evaluation", "shard_for_training", "wrap_model"]
+           "leave_process_group", "shard_for_evaluation", "shard_for_training", "wrap_model"]
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,15 @@ def context(device: torch.device) -> tuple[Context, torch.device]:
         torch.cuda.set_device(device)
     if not dist.is_initialized():
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        atexit.register(leave_process_group)
     return ctx, device
+
+
+def leave_process_group() -> None:
+    """Destroy the process group, if one is joined (it stops gloo's threads and frees its
+    sockets); registered at exit by :func:`context`, safe to call more than once."""
+    if dist.is_initialized():
+        dist.destroy_process_group()
 
 
 def all_sum(values: torch.Tensor, ctx: Context) -> torch.Tensor:

@@ -6,19 +6,22 @@ pixels), disparity ``float32 (H, W)``, masks ``bool (H, W)``. OpenCV reads and w
 conversion to RGB happens here, once.
 
 Readers raise ``FileNotFoundError`` naming the path when a file is missing, and
-:class:`FormatError` (naming the file and what was expected) for anything else: a folder in its
-place, damaged or foreign content, or a header that declares an image larger than any real
-dataset holds (:data:`MAX_IMAGE_PIXELS`; checked before decoding, so a 1.5 MB PNG that claims
-16000 x 16000 pixels costs nothing). Writers check their arrays (real numbers, the documented
-shape) and are atomic (:func:`atomic_write`), so a crash never leaves a half-written file under
-the real name, and the next write cleans up what a killed one left. The datasets' own formats
-(KITTI, NYU Depth v2, ...) are read with the same plumbing in :mod:`course_lib.datasets.formats`.
+:class:`FormatError` (naming the file and what was expected) for anything else: a folder, a FIFO
+or a device in its place, damaged or foreign content, or a header that declares an image larger
+than any real dataset holds (:data:`MAX_IMAGE_PIXELS`; checked before decoding or reading the
+pixels, so a 1.5 MB PNG that claims 16000 x 16000 pixels costs nothing). Writers check their
+arrays (real numbers, the documented shape) and are atomic (:func:`atomic_write`), so a crash
+never leaves a half-written file under the real name, and the next write cleans up what a killed
+one left. The datasets' own formats (KITTI, NYU Depth v2, ...) are read with the same plumbing in
+:mod:`course_lib.datasets.formats`.
 
 Formats and their sources:
 
 * 8-bit images (PNG, PPM, JPEG, ...) and black-and-white masks, through ``cv2.imdecode`` /
-  ``cv2.imencode``; the size declared in a PNG's IHDR chunk, a PNM's header or a JPEG's
-  start-of-frame segment is checked before decoding.
+  ``cv2.imencode``. Only the formats whose header this module reads (:data:`IMAGE_FORMATS`:
+  PNG, JPEG, BMP, PBM / PGM / PPM / PFM, PAM, TIFF, GIF, WebP) are decoded, and only once the
+  size their header declares is within :data:`MAX_IMAGE_PIXELS`; OpenCV would decode the others
+  (JPEG 2000, AVIF, HDR, Sun raster, ...) blind.
 * Middlebury ``.flo`` (Baker et al., "A Database and Evaluation Methodology for Optical Flow",
   IJCV 2011): the 4 bytes ``PIEH`` (the float 202021.25), int32 width, int32 height, then
   float32 ``u, v`` interleaved row by row, all little-endian; ``|value| > 1e9`` means unknown.
@@ -40,12 +43,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from course_lib.image_headers import IMAGE_FORMATS, declared_size
+
 __all__ = [
     "FormatError", "atomic_write", "atomic_write_bytes", "remove_stale_temporaries",
     "temporary_prefix", "existing_file", "read_file_bytes", "check_array", "decode_image",
     "encode_image", "read_image", "write_image", "read_mask", "read_flo", "write_flo",
-    "flo_valid", "read_pfm", "write_pfm",
-    "FLO_TAG", "FLO_UNKNOWN", "MAX_IMAGE_PIXELS", "TEMPORARY_MARK",
+    "flo_valid", "read_pfm", "write_pfm", "check_image_size",
+    "FLO_TAG", "FLO_UNKNOWN", "IMAGE_FORMATS", "MAX_IMAGE_PIXELS", "TEMPORARY_MARK",
 ]
 
 FLO_TAG = b"PIEH"
@@ -70,22 +75,33 @@ class FormatError(ValueError):
 
 
 def existing_file(path) -> Path:
-    """``path`` as a ``Path`` once it is known to be a file, where every reader starts.
+    """``path`` as a ``Path`` once it is known to be a regular file, where every reader starts.
 
     Raises ``FileNotFoundError`` naming ``path`` when nothing is there, and :class:`FormatError`
-    when a folder stands in the file's place.
+    when a folder, a FIFO (named pipe), a device or a socket stands in the file's place (reading
+    a FIFO would wait for a writer forever).
     """
     path = Path(path)
     if path.is_dir():
         raise FormatError(f"{path}: is a folder, expected a file")
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"no such file: {path}")
+    if not path.is_file():
+        raise FormatError(f"{path}: not a regular file (a FIFO, device or socket), expected a file")
     return path
 
 
-def read_file_bytes(path) -> tuple[Path, bytes]:
-    """``(path, content)``: the path checked by :func:`existing_file` and the file's bytes."""
+def read_file_bytes(path, max_bytes: int | None = None) -> tuple[Path, bytes]:
+    """``(path, content)``: the path checked by :func:`existing_file` and the file's bytes.
+
+    A file larger than ``max_bytes`` (its size from ``os.stat``, before reading) raises
+    :class:`FormatError`.
+    """
     path = existing_file(path)
+    size = path.stat().st_size
+    if max_bytes is not None and size > max_bytes:
+        raise FormatError(f"{path}: the file has {size} bytes, more than the {max_bytes} bytes "
+                          f"expected at most for this format (a wrong file?)")
     return path, path.read_bytes()
 
 
@@ -132,9 +148,10 @@ def remove_stale_temporaries(folder, name: str | None = None) -> list[Path]:
     pattern = "*" if name is None else glob.escape(name)
     removed = []
     for leftover in Path(folder).glob(f".{pattern}{TEMPORARY_MARK}*"):
-        pid = leftover.name.rpartition(TEMPORARY_MARK)[2].partition("-")[0]
-        if pid.isdigit() and _process_running(int(pid)):
-            continue
+        tail = leftover.name.rpartition(TEMPORARY_MARK)[2]
+        written = re.fullmatch(r"([0-9]+)-[a-z0-9_]+", tail)  # pid, then mkstemp's random part
+        if written is None or _process_running(int(written[1])):
+            continue  # not a temporary (e.g. a user's .notes.tmp-backup), or still being written
         if leftover.is_dir() and not leftover.is_symlink():
             shutil.rmtree(leftover, ignore_errors=True)
         else:
@@ -189,37 +206,36 @@ def check_array(name: str, array, ndim: int, channels: int | None = None) -> np.
     return array
 
 
-def _declared_size(data: bytes) -> tuple[int, int] | None:
-    """``(width, height)`` from a PNG, PNM (PPM / PGM) or JPEG header; None for other formats.
+def check_image_size(path, width: int, height: int, what: str) -> None:
+    """Raise :class:`FormatError` when ``width x height`` exceeds :data:`MAX_IMAGE_PIXELS`.
 
-    PNG: the IHDR chunk right after the 8-byte signature; PNM: the two numbers after the magic
-    (comments allowed); JPEG: the first start-of-frame segment (markers C0-CF but C4, C8, CC).
+    Every reader calls it with the size a file's header declares, before it decodes or reads the
+    pixels; the message names ``path``, the declared size, the limit and ``what`` was expected.
     """
-    if data.startswith(b"\x89PNG\r\n\x1a\n") and data[12:16] == b"IHDR" and len(data) >= 24:
-        return struct.unpack(">II", data[16:24])
-    pnm = _PNM_HEADER.match(data[:1024])
-    if pnm:
-        return int(pnm.group(1)), int(pnm.group(2))
-    if data.startswith(b"\xff\xd8"):
-        return _jpeg_size(data)
-    return None
+    if width * height > MAX_IMAGE_PIXELS:
+        raise FormatError(f"{path}: the header declares {width} x {height} pixels, more than "
+                          f"io.MAX_IMAGE_PIXELS = {MAX_IMAGE_PIXELS} (no real dataset of the "
+                          f"course comes close); expected {what}")
 
 
-_PNM_HEADER = re.compile(rb"P[1-6](?:\s|#[^\n]*\n)+(\d+)(?:\s|#[^\n]*\n)+(\d+)")
+def _declared_size(path: Path, data: bytes, what: str) -> tuple[int, int]:
+    """``(width, height)`` that the header of the image file ``data`` declares, by its format
+    (:func:`course_lib.image_headers.declared_size`).
 
-
-def _jpeg_size(data: bytes) -> tuple[int, int] | None:
-    offset = 2
-    while offset + 9 <= len(data) and data[offset] == 0xFF:
-        marker = data[offset + 1]
-        if marker == 0xFF:  # fill byte
-            offset += 1
-            continue
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            height, width = struct.unpack_from(">HH", data, offset + 5)
-            return width, height
-        offset += 2 + struct.unpack_from(">H", data, offset + 2)[0]
-    return None
+    Raises :class:`FormatError` naming ``path`` when the format is none of
+    :data:`IMAGE_FORMATS` (OpenCV would decode it without a size check), or when its header is
+    too damaged to tell the size.
+    """
+    found = declared_size(data)
+    if found is None:
+        raise FormatError(f"{path}: not an image in a format whose size can be checked before "
+                          f"decoding (the file starts with {data[:8]!r}); the accepted formats "
+                          f"are {', '.join(IMAGE_FORMATS)}; expected {what}")
+    name, size = found
+    if size is None:
+        raise FormatError(f"{path}: a {name} file whose header is cut short or damaged (its "
+                          f"width and height cannot be read); expected {what}")
+    return size
 
 
 def decode_image(path, flags: int, what: str) -> tuple[Path, np.ndarray]:
@@ -227,20 +243,17 @@ def decode_image(path, flags: int, what: str) -> tuple[Path, np.ndarray]:
 
     ``flags`` is e.g. ``cv2.IMREAD_COLOR`` (8-bit BGR) or ``cv2.IMREAD_UNCHANGED`` (the stored
     bit depth and channels); ``what`` names the expected content in the error messages. Raises
-    :class:`FormatError` when the file is empty, broken, or its header declares more than
-    :data:`MAX_IMAGE_PIXELS` (checked before decoding).
+    :class:`FormatError` when the file is empty, broken, in none of :data:`IMAGE_FORMATS`, or
+    its header declares more than :data:`MAX_IMAGE_PIXELS` (both checked before decoding).
     """
     path, data = read_file_bytes(path)
     if not data:
         raise FormatError(f"{path}: empty file, expected {what}")
-    size = _declared_size(data)
-    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
-        raise FormatError(f"{path}: the header declares {size[0]} x {size[1]} pixels, more than "
-                          f"io.MAX_IMAGE_PIXELS = {MAX_IMAGE_PIXELS} (no real dataset of the "
-                          f"course comes close); expected {what}")
+    width, height = _declared_size(path, data, what)
+    check_image_size(path, width, height, what)
     try:
         image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
-    except cv2.error as error:  # e.g. OpenCV's own limit of 2^30 pixels for other formats
+    except cv2.error as error:  # e.g. a decoder's own check of the header
         raise FormatError(f"{path}: OpenCV refuses it ({error.err}); expected {what}") from None
     if image is None:
         raise FormatError(f"{path}: not a readable image (truncated or corrupt), expected {what}")
@@ -257,7 +270,7 @@ def encode_image(path, image: np.ndarray, suffixes: tuple[str, ...] | None = Non
     suffix = Path(path).suffix.lower()
     if suffixes is not None and suffix not in suffixes:
         raise ValueError(f"{path}: this format must be written as {' or '.join(suffixes)} "
-                         f"(lossless 16-bit), got the suffix {suffix or 'none'!r}")
+                         f"(lossless), got the suffix {suffix or 'none'!r}")
     try:
         ok, buffer = cv2.imencode(suffix or ".png", image)
     except cv2.error:
@@ -300,23 +313,34 @@ def read_mask(path) -> np.ndarray:
 def read_flo(path) -> np.ndarray:
     """Read a Middlebury ``.flo`` file as ``float32 (H, W, 2)`` in pixels.
 
-    Unknown pixels keep their huge marker values; :func:`flo_valid` tells them apart.
+    Unknown pixels keep their huge marker values; :func:`flo_valid` tells them apart. The
+    12-byte header is checked (:func:`_flo_size`) before the flow is read.
     """
-    path, data = read_file_bytes(path)
-    if data[:4] != FLO_TAG:
+    path = existing_file(path)
+    with path.open("rb") as file:
+        width, height = _flo_size(path, file.read(12), os.fstat(file.fileno()).st_size)
+        payload = file.read(8 * width * height)
+    return np.frombuffer(payload, "<f4").reshape(height, width, 2).astype(np.float32)
+
+
+def _flo_size(path: Path, header: bytes, file_size: int) -> tuple[int, int]:
+    """``(width, height)`` from a .flo ``header`` (the tag ``PIEH``, then int32 width and height)
+    once they are positive, within :data:`MAX_IMAGE_PIXELS` and match ``file_size``, which must
+    be ``12 + 8 * width * height`` bytes; else :class:`FormatError` naming ``path``."""
+    if header[:4] != FLO_TAG:
         raise FormatError(f"{path}: expected a .flo file starting with the tag b'PIEH', "
-                          f"got {data[:4]!r}")
-    if len(data) < 12:
-        raise FormatError(f"{path}: .flo header needs 12 bytes, the file has {len(data)}")
-    width, height = (int(value) for value in np.frombuffer(data, "<i4", count=2, offset=4))
+                          f"got {header[:4]!r}")
+    if len(header) < 12:
+        raise FormatError(f"{path}: .flo header needs 12 bytes, the file has {len(header)}")
+    width, height = struct.unpack_from("<ii", header, 4)
     if width <= 0 or height <= 0:
         raise FormatError(f"{path}: .flo width and height must be positive, got {width} x {height}")
+    check_image_size(path, width, height, "a .flo file")
     expected = 12 + 8 * width * height
-    if len(data) != expected:
+    if file_size != expected:
         raise FormatError(f"{path}: a {width} x {height} .flo file has {expected} bytes, "
-                          f"this one has {len(data)} (truncated or not a .flo file)")
-    flow = np.frombuffer(data, "<f4", offset=12).reshape(height, width, 2)
-    return flow.astype(np.float32)
+                          f"this one has {file_size} (truncated or not a .flo file)")
+    return width, height
 
 
 def flo_valid(flow: np.ndarray) -> np.ndarray:
@@ -340,26 +364,33 @@ _PFM_HEADER = re.compile(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+([-+]?(?:\d+\.?\d*|\.\d+)(
 def read_pfm(path) -> np.ndarray:
     """Read a ``.pfm`` file as ``float32 (H, W)`` (``Pf``) or ``(H, W, 3)`` (``PF``), top row first.
 
-    The magnitude of the scale is returned untouched (it is 1 in every dataset we use).
+    The magnitude of the scale is returned untouched (it is 1 in every dataset we use). The
+    header is checked (the size within :data:`MAX_IMAGE_PIXELS`, the file's length) before the
+    floats are read.
     """
-    path, data = read_file_bytes(path)
-    header = _PFM_HEADER.match(data[:256])
-    if header is None:
-        raise FormatError(f"{path}: expected a PFM header 'PF' or 'Pf', 'width height', 'scale'; "
-                          f"got {data[:24]!r}")
-    tag, width, height, scale = header.groups()
-    width, height, scale = int(width), int(height), float(scale)
-    if width == 0 or height == 0 or scale == 0.0:
-        raise FormatError(f"{path}: PFM needs positive width/height and a non-zero scale, "
-                          f"got {width} x {height}, scale {scale}")
-    channels = 3 if tag == b"PF" else 1
-    expected = 4 * width * height * channels
-    payload = len(data) - header.end()
-    if payload != expected:
-        raise FormatError(f"{path}: a {width} x {height} x {channels} PFM holds {expected} bytes "
-                          f"of floats, this one has {payload}")
+    path = existing_file(path)
+    with path.open("rb") as file:
+        start = file.read(256)
+        header = _PFM_HEADER.match(start)
+        if header is None:
+            raise FormatError(f"{path}: expected a PFM header 'PF' or 'Pf', 'width height', "
+                              f"'scale'; got {start[:24]!r}")
+        tag, width, height, scale = header.groups()
+        width, height, scale = int(width), int(height), float(scale)
+        if width == 0 or height == 0 or scale == 0.0:
+            raise FormatError(f"{path}: PFM needs positive width/height and a non-zero scale, "
+                              f"got {width} x {height}, scale {scale}")
+        check_image_size(path, width, height, "a .pfm file")
+        channels = 3 if tag == b"PF" else 1
+        expected = 4 * width * height * channels
+        payload = os.fstat(file.fileno()).st_size - header.end()
+        if payload != expected:
+            raise FormatError(f"{path}: a {width} x {height} x {channels} PFM holds {expected} "
+                              f"bytes of floats, this one has {payload}")
+        file.seek(header.end())
+        floats = file.read()
     order = "<" if scale < 0 else ">"
-    rows = np.frombuffer(data, f"{order}f4", offset=header.end()).reshape(height, width, channels)
+    rows = np.frombuffer(floats, f"{order}f4").reshape(height, width, channels)
     image = rows[::-1].astype(np.float32)  # stored bottom row first
     return image[..., 0] if channels == 1 else image
 

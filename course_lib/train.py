@@ -59,6 +59,7 @@ full-resolution flow ``(B, 2, H, W)`` in pixels. A loss for both modes asks for 
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import random
 import time
@@ -78,8 +79,10 @@ from course_lib.checkpoints import (CheckpointError, check_writable, checkpoint_
 from course_lib.estimates import estimate_run
 from course_lib.fingerprint import code_digest, describe, describe_loader, key_of
 
-__all__ = ["EarlyStopping", "History", "RunCache", "TrainingDiverged", "dry_run", "evaluate", "fit",
-           "run_description", "steps_per_epoch", "training_loader", "warmup_cosine"]
+__all__ = ["EarlyStopping", "History", "RUN_LAYOUT", "HISTORY_LAYOUT", "RunCache",
+           "TrainingDiverged", "check_run_checkpoint", "dry_run", "evaluate", "fit",
+           "fit_adam_cosine", "run_description", "steps_per_epoch", "training_loader",
+           "warmup_cosine"]
 
 LossFn = Callable[[torch.nn.Module, object], "torch.Tensor | dict[str, torch.Tensor]"]
 SCHEDULER_STEPS = ("batch", "epoch")
@@ -183,8 +186,8 @@ def run_description(name: str, model: torch.nn.Module, optimizer: torch.optim.Op
     The code of this training loop (:func:`course_lib.fingerprint.code_digest` of this module
     and what it imports), the model (architecture, initial weights, the code of its classes),
     the optimiser (class, hyper-parameters, which parameters it trains), the loss and metric
-    functions (their code, what they call and the values they read), the scheduler (class and settings, not its step counters), the
-    clipping, early stopping and step limits, the data
+    functions (their code, what they call and the values they read), the scheduler (class and
+    settings, not its step counters), the clipping, early stopping and step limits, the data
     (:func:`course_lib.fingerprint.describe_loader`, with the global batch: the loader's
     ``batch_size``) and ``run_config``.
     Not in the key: the device, the number of processes for the same global batch, the
@@ -405,12 +408,14 @@ def dry_run() -> Iterator[list[dict]]:
     and estimated seconds (:func:`course_lib.estimates.estimate_run`) per call of ``fit`` with
     a checkpoint name (the cache key is computed in every preset). A finished cached run is
     loaded as usual, so that runs built on it (a stacked network) get their true keys; a run
-    that is not cached returns an empty :class:`History` and leaves the model as it was.
+    that is not cached returns an empty :class:`History` and leaves the model as it was. No
+    training set is stored on disk meanwhile (:func:`course_lib.config.storing_paused`).
     ``python -m course_lib.experiments --list`` uses it.
     """
     token = _planned_runs.set([])
     try:
-        yield _planned_runs.get()
+        with config.storing_paused():
+            yield _planned_runs.get()
     finally:
         _planned_runs.reset(token)
 
@@ -430,6 +435,50 @@ class _RunState:
     def steps(self) -> int:
         """Optimizer steps taken so far, over all epochs."""
         return int(self.history["steps"][-1]) if "steps" in self.history else 0
+
+
+RUN_LAYOUT = {"model": dict, "optimizer": dict, "scheduler": (dict, type(None)),
+              "history": dict, "best_value": (float, int, type(None)),
+              "best_model": (dict, type(None)), "stale": int, "rng": dict, "finished": bool}
+"""The entries of a run's checkpoint (:meth:`RunCache.save`) and the types each may hold."""
+
+HISTORY_LAYOUT = {"columns": dict, "best_epoch": (int, type(None)), "stop_reason": str,
+                  "seconds": (float, int)}
+"""The entries of a saved :class:`History` (:meth:`History.state`)."""
+
+
+def check_run_checkpoint(state: dict, path) -> dict:
+    """``state`` (a loaded checkpoint) if it has the layout :meth:`RunCache.save` writes, every
+    entry of :data:`RUN_LAYOUT` and :data:`HISTORY_LAYOUT` of its type and every history column
+    a list of numbers; else a :class:`~course_lib.checkpoints.CheckpointError` naming ``path``
+    and what is missing or of the wrong type (a file that loads but was written otherwise)."""
+    problems = _layout_problems(state, RUN_LAYOUT, "")
+    if not problems:
+        problems = _layout_problems(state["history"], HISTORY_LAYOUT, "history")
+    if not problems:
+        problems = [f"history['columns'][{name!r}] is not a list of numbers"
+                    for name, column in state["history"]["columns"].items()
+                    if not isinstance(column, list)
+                    or not all(isinstance(v, (int, float)) for v in column)]
+    if problems:
+        raise CheckpointError(f"{path} is not a checkpoint of a course_lib.train.fit run: "
+                              f"{'; '.join(problems)}; delete it (or set COURSE_RETRAIN=1) "
+                              "to train again")
+    return state
+
+
+def _layout_problems(state, layout: dict, where: str) -> list[str]:
+    """What in ``state`` (named ``where`` in the messages) does not match ``layout``
+    (``{entry: type or types}``)."""
+    if not isinstance(state, dict):
+        return [f"{where or 'the file'} holds a {type(state).__name__}, not a dict"]
+    label = (lambda key: f"{where}[{key!r}]") if where else repr
+    names = (lambda kinds: " or ".join(kind.__name__ for kind in
+                                       (kinds if isinstance(kinds, tuple) else (kinds,))))
+    missing = [f"no entry {label(key)}" for key in layout if key not in state]
+    wrong = [f"entry {label(key)} is a {type(state[key]).__name__}, expected {names(kinds)}"
+             for key, kinds in layout.items() if key in state and not isinstance(state[key], kinds)]
+    return missing + wrong
 
 
 class RunCache:
@@ -469,8 +518,9 @@ class RunCache:
     def _is_finished(self) -> bool:
         """Whether the file holds a finished run (a damaged file holds none)."""
         try:
-            return self.path.is_file() and bool(load_checkpoint(self.path)["finished"])
-        except (CheckpointError, KeyError):
+            return self.path.is_file() and check_run_checkpoint(load_checkpoint(self.path),
+                                                                self.path)["finished"]
+        except CheckpointError:
             return False
 
     def saved(self) -> dict | None:
@@ -484,7 +534,7 @@ class RunCache:
             if self.talk:
                 print(f"COURSE_RETRAIN is set: training {self.name!r} again.")
             return None
-        return load_checkpoint(self.path)
+        return check_run_checkpoint(load_checkpoint(self.path), self.path)
 
     def load_finished(self, saved: dict, model: torch.nn.Module, restore_best: bool) -> History:
         """A finished run: its weights (the best epoch's, with ``restore_best``) in ``model``,
@@ -612,10 +662,12 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
         progress: show progress bars and the closing summary.
 
     Raises:
-        TrainingDiverged: a training or validation loss, the gradient norm, a weight or a
-            buffer became NaN or infinite (naming the epoch); the run's checkpoint is removed.
+        TrainingDiverged: a training or validation loss, the monitored value (of
+            ``early_stopping``), the gradient norm, a weight or a buffer became NaN or infinite
+            (naming the epoch); the run's checkpoint is removed.
         PermissionError: caching is on and the checkpoint folder is not writable.
-        CheckpointError: a cached file is damaged or does not fit the model.
+        CheckpointError: a cached file is damaged, has another layout (:data:`RUN_LAYOUT`) or
+            does not fit the model.
     """
     scheduler_step = _checked_settings(epochs, max_steps, scheduler, scheduler_step, val_loader,
                                        early_stopping)
@@ -650,6 +702,32 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
             cache.discard()
         raise
     return _finish(loop, state, restore_best)
+
+
+def fit_adam_cosine(model: torch.nn.Module, train_set, val_set, loss_fn: LossFn, *, epochs: int,
+                    batch_size: int, lr: float, seed: int, val_batch_size: int | None = None,
+                    **fit_options) -> History:
+    """The course's plain recipe around :func:`fit` (notebooks 04, 06 and 08): Adam at ``lr`` on
+    the parameters that require gradients (a frozen part stays frozen), the rate decayed by half
+    a cosine to 0 over every optimizer step,
+
+    .. math:: \\eta_t = \\mathrm{lr}\\,\\tfrac{1}{2}\\big(1 + \\cos \\pi t / T\\big)
+
+    (:func:`warmup_cosine` with ``warmup=0, final=0``), batches of ``batch_size`` shuffled by a
+    generator seeded with ``seed`` (the last partial batch dropped when the set holds more than
+    one batch: a real split may hold less), validation in batches of ``val_batch_size``
+    (default ``batch_size``). ``fit_options`` go to :func:`fit` (``checkpoint``,
+    ``run_config``, ``clip_grad_norm``, ...; ``progress`` is off unless asked for)."""
+    drop_last = len(train_set) > batch_size
+    train_loader = training_loader(train_set, batch_size, drop_last=drop_last,
+                                   generator=torch.Generator().manual_seed(seed))
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)
+    total = epochs * steps_per_epoch(len(train_set), batch_size, drop_last)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
+        warmup_cosine, warmup=0, total=total, final=0.0))
+    return fit(model, train_loader, DataLoader(val_set, batch_size=val_batch_size or batch_size),
+               loss_fn, optimizer, epochs, scheduler=scheduler,
+               **{"progress": False, **fit_options})
 
 
 def _checked_settings(epochs, max_steps, scheduler, scheduler_step, val_loader,
@@ -790,8 +868,11 @@ def _step_epoch_scheduler(loop: _Loop, record: dict[str, float]) -> None:
 
 def _keep_if_best(loop: _Loop, state: _RunState, record: dict[str, float], epoch: int) -> None:
     """Make ``epoch`` the best (its value and, when the loop selects the best epoch, a copy of
-    its weights) if it improves on the best monitored value, else count it as stale."""
+    its weights) if it improves on the best monitored value, else count it as stale. A value
+    that is NaN or infinite is never the best: :class:`TrainingDiverged`."""
     value = record[loop.monitored]
+    if not math.isfinite(value):
+        raise _diverged(f"the monitored {loop.monitored} became {value} after epoch {epoch}")
     if not loop.selects_best or loop.stopper.improves(value, state.best_value):
         state.best_value, state.stale, state.history.best_epoch = value, 0, epoch
         state.best_weights = copy.deepcopy(loop.model.state_dict()) if loop.selects_best else None

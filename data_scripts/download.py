@@ -7,12 +7,13 @@
 
 Files go to ``course_lib.config.data_root()`` (``COURSE_DATA``, default ``~/course_data``)
 unless ``--root`` says otherwise, in the folders the loaders of ``course_lib.datasets.real``
-look in by default. Every download streams into ``NAME.part`` and resumes from there when
-the server honours HTTP ``Range`` requests (a 416 reply is trusted only when the length it
-states equals the ``.part``'s). Before ``NAME.part`` is renamed to ``NAME`` it is verified:
-the size and SHA-256 where they are published, the length the server announced, and the
-format's own integrity (a zip's CRCs, the NYU file opening with its datasets, the split and
-label files parsing). A ``.part`` that fails is deleted. The SHA-256 of every installed file
+look in by default. Every download streams into ``NAME.part`` (never through a link planted
+there) and resumes from there when the server honours HTTP ``Range`` requests (a 416 reply is
+trusted only when the length it states equals the ``.part``'s). Before ``NAME.part`` is renamed
+to ``NAME`` it is verified: the size and SHA-256 where they are published, the length the
+server announced, and the format's own integrity (a zip's CRCs and members that Python can
+unpack, the NYU file opening with its datasets, the split and label files parsing). A
+``.part`` that fails is deleted. The SHA-256 of every installed file
 (and the list of files unpacked from an archive) is recorded in a hidden ``.NAME.installed``
 next to it, so a rerun re-verifies what is there and fetches again whatever changed or went
 missing. Archives are unpacked by our own loop through a staging folder: absolute paths and
@@ -27,8 +28,10 @@ Any failure ends in one ``error:`` line that names the file, what happened and w
 from __future__ import annotations
 
 import argparse
+import errno
 import hashlib
 import http.client
+import importlib
 import json
 import os
 import shutil
@@ -58,6 +61,22 @@ MAX_UNPACK_RATIO = 20
 hold PNG, PPM and .flo files, which zip compresses little (a few times at most); a zip bomb
 grows a thousand times."""
 AGAIN = "run the command again to resume"
+
+
+def _zip_methods() -> frozenset[int]:
+    """The zip compression methods this Python unpacks: stored and deflated, and bzip2 and
+    LZMA where Python was built with their modules."""
+    methods = {zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED}
+    for method, module in ((zipfile.ZIP_BZIP2, "bz2"), (zipfile.ZIP_LZMA, "lzma")):
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            continue
+        methods.add(method)
+    return frozenset(methods)
+
+
+ZIP_METHODS = _zip_methods()
 
 
 @dataclass(frozen=True)
@@ -140,6 +159,18 @@ class DownloadError(RuntimeError):
     """A download or its verification failed; the message says which file, why, and what to do."""
 
 
+def say(message: str, file=None) -> None:
+    """Print ``message`` to ``file`` (stdout by default), escaping what its encoding cannot show.
+
+    A ``--root`` that is not valid UTF-8 reaches Python with surrogates in it (``\\udcff`` for
+    the byte 0xff), which a strict UTF-8 terminal refuses to print; they appear as backslash
+    escapes instead.
+    """
+    stream = file or sys.stdout
+    encoding = getattr(stream, "encoding", None) or "utf-8"
+    print(message.encode(encoding, "backslashreplace").decode(encoding), file=stream)
+
+
 # ---------------------------------------------------------------- downloading
 
 
@@ -185,52 +216,86 @@ def fetch(url: str, destination: Path, size: int | None = None,
     Returns whether it resumed an existing ``.part`` (the caller then verifies it and, if that
     fails, fetches once more from byte 0). A 416 ("range not satisfiable") means "the .part is
     complete" only when the server's stated length equals the ``.part``'s; otherwise the
-    ``.part`` is stale or foreign and the download starts over. Raises DownloadError when the
+    ``.part`` is stale or foreign and the download starts over. The ``.part`` is opened before
+    the request and never through a link (:func:`open_part`). Raises DownloadError when the
     connection fails or fewer bytes arrive than announced; the ``.part`` stays for the next try.
     """
     part = part_path(destination)
-    offset = part.stat().st_size if part.is_file() else 0
-    request = urllib.request.Request(url, headers={"Range": f"bytes={offset}-"} if offset else {})
     try:
-        response = urllib.request.urlopen(request, timeout=timeout_s)
-    except urllib.error.HTTPError as error:
-        if error.code == 416 and offset:
-            if _range_total(error.headers.get("Content-Range")) == offset:
-                return True
-            print(f"  {part.name}: the server cannot resume it (HTTP 416 for byte {offset}); "
-                  f"starting again from byte 0")
-            part.unlink()
-            return fetch(url, destination, size, timeout_s)
-        raise DownloadError(f"{url}: HTTP {error.code} {error.reason}; check the address, or try "
-                            f"again later or with --mirror") from None
-    except (OSError, http.client.HTTPException) as error:  # URLError is an OSError
-        raise DownloadError(f"{url}: {_reason(error, timeout_s)}; {AGAIN}") from None
-    with response:
-        resumed = offset > 0 and response.status == 206
-        if resumed and not response.headers.get("Content-Range", "").startswith(f"bytes {offset}-"):
-            raise DownloadError(f"{url}: asked for bytes {offset}- but the server sent "
-                                f"{response.headers.get('Content-Range')!r}; delete {part} and "
-                                f"run the command again")
-        offset = offset if resumed else 0  # a server without Range support sends everything
-        length = response.headers.get("Content-Length")
-        if length is not None and not length.strip().isdigit():
-            raise DownloadError(f"{url}: the server sent an invalid Content-Length {length!r}; "
-                                f"try again later or with --mirror")
-        total = offset + int(length) if length is not None else size
+        file = open_part(part)
+    except OSError as error:
+        raise _unwritable(part, error) from None
+    with file:
+        offset = os.fstat(file.fileno()).st_size
+        request = urllib.request.Request(url, headers={"Range": f"bytes={offset}-"} if offset
+                                         else {})
         try:
-            with open(part, "ab" if resumed else "wb") as file, \
-                    tqdm(total=total, initial=offset, unit="B", unit_scale=True,
-                         desc=destination.name, leave=False, disable=None) as bar:
-                while chunk := _read(response, url, timeout_s):
-                    file.write(chunk)
-                    bar.update(len(chunk))
-        except OSError as error:  # disk full, no permission, ...
-            raise DownloadError(f"{part}: cannot write it ({error.strerror or error}); free some "
-                                f"disk space or choose another --root, then {AGAIN}") from None
+            response = urllib.request.urlopen(request, timeout=timeout_s)
+        except urllib.error.HTTPError as error:
+            if error.code == 416 and offset:
+                if _range_total(error.headers.get("Content-Range")) == offset:
+                    return True
+                say(f"  {part.name}: the server cannot resume it (HTTP 416 for byte {offset}); "
+                    f"starting again from byte 0")
+                part.unlink()
+                return fetch(url, destination, size, timeout_s)
+            raise DownloadError(f"{url}: HTTP {error.code} {error.reason}; check the address, or "
+                                f"try again later or with --mirror") from None
+        except (OSError, http.client.HTTPException) as error:  # URLError is an OSError
+            raise DownloadError(f"{url}: {_reason(error, timeout_s)}; {AGAIN}") from None
+        with response:
+            resumed = offset > 0 and response.status == 206
+            if resumed and not response.headers.get("Content-Range", "").startswith(
+                    f"bytes {offset}-"):
+                raise DownloadError(f"{url}: asked for bytes {offset}- but the server sent "
+                                    f"{response.headers.get('Content-Range')!r}; delete {part} "
+                                    f"and run the command again")
+            if offset and not resumed:  # a server without Range support sends everything
+                file.truncate(0)
+                offset = 0
+            length = response.headers.get("Content-Length")
+            if length is not None and not length.strip().isdigit():
+                raise DownloadError(f"{url}: the server sent an invalid Content-Length "
+                                    f"{length!r}; try again later or with --mirror")
+            total = offset + int(length) if length is not None else size
+            try:
+                with tqdm(total=total, initial=offset, unit="B", unit_scale=True,
+                          desc=destination.name, leave=False, disable=None) as bar:
+                    while chunk := _read(response, url, timeout_s):
+                        file.write(chunk)
+                        bar.update(len(chunk))
+                file.flush()
+            except OSError as error:  # disk full, no permission, ...
+                raise _unwritable(part, error) from None
     received = part.stat().st_size
     if total is not None and received != total:
         raise DownloadError(f"{url}: got {received} of {total} bytes; {AGAIN}")
     return resumed
+
+
+def open_part(part: Path):
+    """``part`` opened for appending, created if missing, never through a symbolic link.
+
+    A link planted in the ``.part``'s place (say to a file outside the data root) would have
+    the download appended to the file it points at: ``O_NOFOLLOW`` refuses to open it (ELOOP),
+    and the link is replaced by a new, empty ``.part``.
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW
+    try:
+        handle = os.open(part, flags, 0o644)
+    except OSError as error:
+        if error.errno != errno.ELOOP:
+            raise
+        say(f"  {part.name}: is a link, not a download; replacing it with a new file")
+        part.unlink()
+        handle = os.open(part, flags, 0o644)
+    return os.fdopen(handle, "ab")
+
+
+def _unwritable(part: Path, error: OSError) -> DownloadError:
+    """The error of a ``.part`` that cannot be opened or written (a full disk, no permission)."""
+    return DownloadError(f"{part}: cannot write it ({error.strerror or error}); free some "
+                         f"disk space or choose another --root, then {AGAIN}")
 
 
 def _read(response, url: str, timeout_s: float) -> bytes:
@@ -254,11 +319,25 @@ def sha256_of(path: Path) -> str:
 def _check_zip(path: Path, remote: Remote) -> None:
     try:
         with zipfile.ZipFile(path) as archive:
+            _check_zip_members(archive, path)
             broken = archive.testzip()
     except (zipfile.BadZipFile, OSError, EOFError) as error:
         raise DownloadError(f"{path}: not a complete zip archive ({error})") from None
     if broken is not None:
         raise DownloadError(f"{path}: member {broken!r} fails its CRC check")
+
+
+def _check_zip_members(archive: zipfile.ZipFile, path: Path) -> None:
+    """DownloadError naming the first member that is encrypted (flag bit 0) or compressed with
+    a method other than ZIP_METHODS: Python's zipfile could not unpack it."""
+    for info in archive.infolist():
+        if info.flag_bits & 0x1:
+            raise DownloadError(f"{path}: member {info.filename!r} is encrypted; the official "
+                                f"archive is not, so this is not the right file")
+        if info.compress_type not in ZIP_METHODS:
+            raise DownloadError(f"{path}: member {info.filename!r} uses compression method "
+                                f"{info.compress_type}, which this script cannot unpack (it "
+                                f"unpacks {sorted(ZIP_METHODS)}); this is not the right file")
 
 
 def _check_mp4(path: Path, remote: Remote) -> None:
@@ -374,7 +453,7 @@ def _member_target(staging: Path, name: str, archive: Path) -> Path:
 
 
 def _skip(archive: Path, name: str, what: str) -> None:
-    print(f"  warning: {archive.name}: skipping {what} {name!r} (links and special files are "
+    say(f"  warning: {archive.name}: skipping {what} {name!r} (links and special files are "
           f"never unpacked)", file=sys.stderr)
 
 
@@ -480,7 +559,7 @@ def _download(remote: Remote, destination: Path, mirror: str | None, timeout_s: 
     a fresh one that fails is deleted and the error raised (the next run starts over).
     """
     url = source_url(remote, mirror)
-    print(f"  {remote.target} <- {url}")
+    say(f"  {remote.target} <- {url}")
     part = part_path(destination)
     while True:
         resumed = fetch(url, destination, remote.size, timeout_s)
@@ -492,7 +571,7 @@ def _download(remote: Remote, destination: Path, mirror: str | None, timeout_s: 
             if not resumed:
                 raise DownloadError(f"{error}; the download was deleted, run the command again "
                                     f"(or use --mirror)") from None
-            print(f"  {part.name}: the resumed file fails verification ({error}); fetching it "
+            say(f"  {part.name}: the resumed file fails verification ({error}); fetching it "
                   f"again from byte 0")
     os.replace(part, destination)
     return digest
@@ -506,10 +585,10 @@ def install(remote: Remote, root: Path, mirror: str | None = None, keep_archive:
     io.remove_stale_temporaries(destination.parent)  # what a killed run left
     problem = installed_problem(destination, remote)
     if problem is None:
-        print(f"  {remote.target}: already there (verified)")
+        say(f"  {remote.target}: already there (verified)")
         return
     if problem != "not installed":
-        print(f"  {remote.target}: {problem}; fetching it again")
+        say(f"  {remote.target}: {problem}; fetching it again")
     record_path(destination).unlink(missing_ok=True)
     digest = None
     if remote.kind == "zip" and destination.exists():  # an archive kept by --keep-archives
@@ -523,7 +602,7 @@ def install(remote: Remote, root: Path, mirror: str | None = None, keep_archive:
         digest = _download(remote, destination, mirror, timeout_s)
     size, members = destination.stat().st_size, None
     if remote.kind == "zip":
-        print(f"  unpacking {remote.target} ...")
+        say(f"  unpacking {remote.target} ...")
         members = extract(destination, destination.parent)
     _write_record(destination, remote, digest, size, members)
     if remote.kind == "zip" and not keep_archive:
@@ -533,10 +612,10 @@ def install(remote: Remote, root: Path, mirror: str | None = None, keep_archive:
 def install_dataset(name: str, root: Path, mirror: str | None = None,
                     keep_archive: bool = False, timeout_s: float = TIMEOUT_S) -> None:
     dataset = DATASETS[name]
-    print(f"{name}: {dataset.title}")
+    say(f"{name}: {dataset.title}")
     for remote in dataset.files:
         install(remote, root, mirror, keep_archive, timeout_s)
-    print(f"{name}: ready under {root}   (source and license: {dataset.notes})")
+    say(f"{name}: ready under {root}   (source and license: {dataset.notes})")
 
 
 def _check_root(root: Path) -> None:
@@ -555,7 +634,7 @@ def list_datasets(root: Path) -> None:
         targets = ", ".join(f"{(root / remote.target).parent}/ (unpacked from {Path(remote.target).name})"
                             if remote.kind == "zip" else str(root / remote.target)
                             for remote in dataset.files)
-        print(f"{name:13s} {dataset.title}\n{'':13s} -> {targets}\n{'':13s} {dataset.notes}")
+        say(f"{name:13s} {dataset.title}\n{'':13s} -> {targets}\n{'':13s} {dataset.notes}")
 
 
 def main(argv=None) -> int:
@@ -575,9 +654,9 @@ def main(argv=None) -> int:
                              f"(default {TIMEOUT_S})")
     args = parser.parse_args(argv)
     root = (args.root or config.data_root()).expanduser()
-    print(f"data goes to: {root}")
+    say(f"data goes to: {root}")
     if root.resolve() != config.data_root().expanduser().resolve():
-        print(f"  (course_lib looks in {config.data_root()}; set COURSE_DATA={root} to use this one)")
+        say(f"  (course_lib looks in {config.data_root()}; set COURSE_DATA={root} to use this one)")
     if "list" in args.datasets:
         list_datasets(root)
         return 0
@@ -587,10 +666,10 @@ def main(argv=None) -> int:
         for name in names:
             install_dataset(name, root, args.mirror, args.keep_archives, args.timeout)
     except (DownloadError, OSError) as error:  # OSError: anything the checks above did not name
-        print(f"error: {error}", file=sys.stderr)
+        say(f"error: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"error: interrupted; {AGAIN}", file=sys.stderr)
+        say(f"error: interrupted; {AGAIN}", file=sys.stderr)
         return 130
     return 0
 

@@ -564,10 +564,10 @@ def test_network_faults_end_in_one_error_line_naming_the_file(server, tmp_path, 
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
-def test_a_full_disk_ends_in_one_error_line(server, tmp_path, capsys):
+def test_a_full_disk_ends_in_one_error_line(server, tmp_path, capsys, monkeypatch):
     write_nyu(server.folder / "nyu_depth_v2_labeled.mat")
-    (tmp_path / "nyu_depth_v2").mkdir()
-    (tmp_path / "nyu_depth_v2" / "nyu_depth_v2_labeled.mat.part").symlink_to("/dev/full")
+    # a .part link is replaced, never written through: the .part itself is the full disk
+    monkeypatch.setattr(download, "open_part", lambda part: open("/dev/full", "ab"))
     assert download.main(["nyu", "--root", str(tmp_path), "--mirror", server.url]) == 1
     errors = capsys.readouterr().err.strip().splitlines()
     assert len(errors) == 1 and errors[0].startswith("error: ") and "space" in errors[0]

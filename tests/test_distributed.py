@@ -32,6 +32,9 @@ def two_process_run(tmp_path_factory):
          str(Path(__file__).with_name("distributed_worker.py")), str(out)],
         env=environment, capture_output=True, text=True, timeout=120)
     assert finished.returncode == 0, finished.stdout[-3000:] + finished.stderr[-3000:]
+    # issue 27, item 14: a rank that exits with gloo's threads running is aborted by the C++
+    # runtime; course_lib.distributed leaves the process group at exit
+    assert "terminate called" not in finished.stderr, finished.stderr[-3000:]
     return out, data
 
 

@@ -202,8 +202,8 @@ def test_full_renders_its_training_sets_on_the_fly_with_workers(monkeypatch):
 def test_a_repeated_speed_log_drives_the_same_speeds_one_period_later():
     import numpy as np
 
-    from course_lib.experiments.speed import KNOTS, repeated_log
-    from course_lib.synthetic.scenes import smooth_speed_log
+    from course_lib.experiments.speed import KNOTS
+    from course_lib.synthetic.scenes import repeated_log, smooth_speed_log
     knots = repeated_log(KNOTS, 3, pause=5.0)
     period, fps = KNOTS[-1][0] + 5.0, 20
     times = [time for time, _ in knots]

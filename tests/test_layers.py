@@ -16,9 +16,9 @@ LIBRARY = Path(__file__).resolve().parents[1] / "course_lib"
 NOTEBOOKS = LIBRARY.parent / "notebooks"
 
 GROUPS = {
-    "base": {"_lazy", "conventions", "config", "io", "geometry", "fingerprint", "distributed",
-             "checkpoints", "checks", "tables"},  # conventions and plumbing: files, settings,
-                                                     # hashing, text tables
+    # conventions and plumbing: files, settings, hashing, text tables
+    "base": {"_lazy", "conventions", "config", "io", "image_headers", "geometry", "fingerprint",
+             "distributed", "checkpoints", "checks", "tables"},
     "synthetic": {"synthetic"},         # procedural scenes with exact ground truth
     "data": {"datasets", "transforms"},  # samples, and what augments them
     "methods": {"models", "losses", "metrics", "classical", "detection", "planning", "speed"},

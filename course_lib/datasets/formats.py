@@ -13,21 +13,25 @@ Formats and their sources:
   object map ``obj_map`` is an 8-bit grey PNG, 0 on the background (devkit ``io_integer.h``).
 * NYU Depth v2 labeled ``.mat`` (Silberman et al., ECCV 2012): MATLAB v7.3, i.e. HDF5;
   ``images`` is stored ``(N, 3, W, H)`` uint8 and ``depths`` ``(N, W, H)`` metres, because
-  MATLAB writes column-major arrays. ``splits.mat`` (MATLAB v5) holds 1-based ``trainNdxs`` /
-  ``testNdxs``; it is one fixed official file, so it is checked against its SHA-256 first and
-  then read by ``scipy.io.loadmat``.
+  MATLAB writes column-major arrays. HDF5 inflates a whole chunk to read one sample from it, so
+  chunks larger than :data:`NYU_MAX_CHUNK_BYTES` are refused before any data is read.
+  ``splits.mat`` (MATLAB v5) holds 1-based ``trainNdxs`` / ``testNdxs``; it is one fixed
+  official file, so it is checked against its SHA-256 first and then read by ``scipy.io.loadmat``.
 * Flying Chairs ``FlyingChairs_train_val.txt``: one ``1`` (train) or ``2`` (val) per line.
 * Speed labels (comma.ai speed challenge ``train.txt``): one non-negative decimal number per
-  line, one line per frame.
-* Video frames through ``cv2.VideoCapture``, decoded in order (:class:`VideoFrames`).
+  line, one line per frame; at most :data:`SPEED_LABELS_MAX_BYTES`.
+* Video frames through ``cv2.VideoCapture``, decoded in order (:class:`VideoFrames`); the path
+  must be valid UTF-8, which OpenCV assumes (it crashes on other names).
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 from contextlib import contextmanager
 from io import BytesIO
+from pathlib import Path
 from typing import NamedTuple
 
 import cv2
@@ -36,7 +40,7 @@ import numpy as np
 import scipy.io
 
 from course_lib.conventions import MPH_IN_MS
-from course_lib.io import (MAX_IMAGE_PIXELS, FormatError, atomic_write_bytes, check_array,
+from course_lib.io import (FormatError, atomic_write_bytes, check_array, check_image_size,
                            decode_image, encode_image, existing_file, read_file_bytes)
 
 __all__ = [
@@ -45,7 +49,7 @@ __all__ = [
     "read_nyu_splits", "read_chairs_split", "read_speed_labels", "write_speed_labels",
     "VideoInfo", "VideoFrames", "read_video_info", "read_video_frames",
     "KITTI_FLOW_OFFSET", "KITTI_FLOW_SCALE", "KITTI_DISPARITY_SCALE", "SPEED_UNITS",
-    "NYU_SPLITS_SHA256",
+    "NYU_SPLITS_SHA256", "NYU_MAX_CHUNK_BYTES", "SPEED_LABELS_MAX_BYTES",
 ]
 
 KITTI_FLOW_OFFSET = 2**15
@@ -55,6 +59,13 @@ SPEED_UNITS = {"m/s": 1.0, "mph": MPH_IN_MS, "km/h": 1.0 / 3.6}
 NYU_SPLITS_SHA256 = "6e081404491a8bfba2f066beaa9713ef6046f9007aa5f799f2a350506a580cee"
 """SHA-256 of the official ``splits.mat`` (2,626 bytes; the copy in the VainF/nyuv2-python-toolkit
 repository is the same file)."""
+NYU_MAX_CHUNK_BYTES = 64 * 2**20
+"""Largest HDF5 chunk (in bytes) of the labeled ``.mat`` that is read: 64 MiB, about 30
+samples of a 640 x 480 uint8 RGB image and a float32 depth map (the chunking MATLAB chose for
+the official file is not checked here, so the cap leaves room). A 2 MB file can hold one
+2.2 GB chunk of zeros."""
+SPEED_LABELS_MAX_BYTES = 64 * 2**20
+"""Largest speed-label file that is read (the challenge's 20,400 labels take about 400 kB)."""
 
 
 # ---------------------------------------------------------------- KITTI 16-bit PNGs
@@ -139,12 +150,20 @@ def read_kitti_obj_map(path) -> np.ndarray:
 
 
 def write_kitti_obj_map(path, obj_map) -> None:
-    """Write integer labels ``(H, W)`` in ``[0, 255]`` as a KITTI object map PNG."""
+    """Write whole-number labels ``(H, W)`` in ``[0, 255]`` as a KITTI object map PNG.
+
+    The path must end in ``.png``: a lossy format (JPEG, ...) would change the labels.
+    """
     obj_map = check_array("obj_map", obj_map, ndim=2)
+    whole = np.isfinite(obj_map) & (obj_map == np.floor(obj_map))
+    if not np.all(whole):
+        row, column = np.argwhere(~whole)[0]
+        raise ValueError(f"{path}: KITTI object maps hold whole-number labels 0..255, got "
+                         f"{obj_map[row, column]} at row {row}, column {column}")
     if obj_map.min() < 0 or obj_map.max() > 255:
-        raise ValueError(f"KITTI object maps hold labels 0..255, got [{obj_map.min()}, "
+        raise ValueError(f"{path}: KITTI object maps hold labels 0..255, got [{obj_map.min()}, "
                          f"{obj_map.max()}]")
-    atomic_write_bytes(path, encode_image(path, obj_map.astype(np.uint8)))
+    atomic_write_bytes(path, encode_image(path, obj_map.astype(np.uint8), suffixes=(".png",)))
 
 
 # ---------------------------------------------------------------- NYU Depth v2
@@ -167,14 +186,28 @@ def _nyu_datasets(path):
                          for key in mat}
                 raise FormatError(f"{path}: expected {expected}, found {found}")
             width, height = images.shape[2:]
-            if width * height > MAX_IMAGE_PIXELS:
-                raise FormatError(f"{path}: declares {width} x {height} images, more than "
-                                  f"io.MAX_IMAGE_PIXELS = {MAX_IMAGE_PIXELS} (NYU's are 640 x 480)")
+            check_image_size(path, width, height, "NYU's 640 x 480 images")
+            _check_chunks(path, images)
+            _check_chunks(path, depths)
             yield images, depths
     except FormatError:
         raise
     except (OSError, RuntimeError, KeyError, ValueError) as error:  # h5py on a damaged file
         raise FormatError(f"{path}: expected {expected} ({error})") from None
+
+
+def _check_chunks(path, dataset: h5py.Dataset) -> None:
+    """Raise FormatError when one HDF5 chunk of ``dataset`` (``dataset.chunks``, the shape of
+    the blocks it is stored and compressed in; None when stored whole, uncompressed) holds more
+    than :data:`NYU_MAX_CHUNK_BYTES`: reading one sample inflates every chunk it touches."""
+    if dataset.chunks is None:
+        return
+    size = int(np.prod(dataset.chunks)) * dataset.dtype.itemsize
+    if size > NYU_MAX_CHUNK_BYTES:
+        raise FormatError(f"{path}: '{dataset.name.lstrip('/')}' is stored in chunks of shape "
+                          f"{dataset.chunks}, {size} bytes each, more than "
+                          f"formats.NYU_MAX_CHUNK_BYTES = {NYU_MAX_CHUNK_BYTES} (64 MiB); "
+                          f"reading one sample would inflate a whole chunk")
 
 
 def count_nyu_samples(path) -> int:
@@ -276,7 +309,7 @@ def read_speed_labels(path, unit: str = "m/s") -> np.ndarray:
     its frame; all of these are refused.
     """
     factor = _speed_factor(unit)
-    path, data = read_file_bytes(path)
+    path, data = read_file_bytes(path, max_bytes=SPEED_LABELS_MAX_BYTES)
     try:
         lines = data.decode("ascii").split("\n")
     except UnicodeDecodeError:
@@ -321,8 +354,24 @@ class VideoInfo(NamedTuple):
     width: int
 
 
-def _open_video(path) -> cv2.VideoCapture:
+def _video_path(path) -> Path:
+    """``path`` checked by :func:`course_lib.io.existing_file` and known to be valid UTF-8.
+
+    OpenCV converts the path to UTF-8 and crashes (a segmentation fault) on a name that is not,
+    e.g. the bytes ``ff fe`` that Python decodes to the surrogates ``\\udcff\\udcfe``; a
+    ``ValueError`` says so first.
+    """
     path = existing_file(path)
+    try:
+        os.fsdecode(path).encode("utf-8")
+    except UnicodeEncodeError:
+        raise ValueError(f"{os.fsdecode(path)!r}: OpenCV cannot open a path that is not valid "
+                         f"UTF-8; rename the file or its folders") from None
+    return path
+
+
+def _open_video(path) -> cv2.VideoCapture:
+    path = _video_path(path)
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         raise FormatError(f"{path}: OpenCV cannot open this file as a video")
@@ -353,7 +402,7 @@ class VideoFrames:
     """
 
     def __init__(self, path):
-        self.path = existing_file(path)
+        self.path = _video_path(path)
         self._capture = None
         self._next = 0  # the index of the frame the capture decodes next
         self._recent: dict[int, np.ndarray] = {}  # index -> RGB frame, the last ones decoded

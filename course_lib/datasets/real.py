@@ -20,7 +20,9 @@ re-verifies an installed copy and repairs missing files. Tensors follow the READ
 "Conventions": images ``(3, H, W)`` float32 in [0, 1] RGB, flow ``(2, H, W)`` pixels, disparity
 ``(H, W)`` pixels, depth ``(H, W)`` metres, masks ``(H, W)`` bool, speed a scalar in m/s.
 Invalid pixels carry label 0 and ``valid = False``. Real images differ in size between samples
-(KITTI) and are large; crop or resize them with ``course_lib.transforms`` before batching.
+(KITTI) and are large; crop or resize them with ``course_lib.transforms`` before batching. The
+files of one sample must have one size: else :class:`course_lib.io.FormatError` names two of
+them and their sizes. A dataset folder without any sample raises :class:`DatasetNotFoundError`.
 
 Every class takes ``transform`` and ``seed`` like the synthetic datasets: sample ``i`` is
 ``transform(sample, rng)`` with ``rng = np.random.default_rng([seed, i])``, so a random
@@ -67,12 +69,29 @@ def _map(array: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(array))
 
 
+def _same_size(*files) -> None:
+    """Raise :class:`course_lib.io.FormatError` unless every ``(path, array)`` in ``files`` has
+    the height and width of the first; the message names both files and both sizes."""
+    first_path, first = files[0]
+    for path, array in files[1:]:
+        if tuple(array.shape[:2]) != tuple(first.shape[:2]):
+            raise io.FormatError(f"{path} is {_size(array)} pixels but {first_path} is "
+                                 f"{_size(first)}; the files of one sample must have one size")
+
+
+def _size(array) -> str:
+    """``"width x height"`` of an image or map ``(H, W, ...)``."""
+    return f"{array.shape[1]} x {array.shape[0]}"
+
+
 def _flo_sample(image1_path, image2_path, flow_path) -> dict:
+    image1, image2 = io.read_image(image1_path), io.read_image(image2_path)
     flow = io.read_flo(flow_path)
+    _same_size((image1_path, image1), (image2_path, image2), (flow_path, flow))
     valid = io.flo_valid(flow)
     flow[~valid] = 0.0
-    return {"image1": _image(io.read_image(image1_path)), "image2": _image(io.read_image(image2_path)),
-            "flow": _flow(flow), "valid": _map(valid)}
+    return {"image1": _image(image1), "image2": _image(image2), "flow": _flow(flow),
+            "valid": _map(valid)}
 
 
 class _RealDataset(Dataset):
@@ -97,10 +116,19 @@ class _RealDataset(Dataset):
         missing = [str(path) for path in paths if not Path(path).exists()]
         if missing:
             raise DatasetNotFoundError(
-                f"{self.TITLE} not found: missing {', '.join(missing)}. Fetch it with "
-                f"`python data_scripts/download.py {self.FETCH}`, which installs it under the data "
-                f"root {config.data_root()} (set COURSE_DATA to move it), or pass the folder you "
-                f"keep it in")
+                f"{self.TITLE} not found: missing {', '.join(missing)}. {self._fetch_hint()}")
+
+    def _require_samples(self, count: int, folder, expected: str) -> None:
+        """Raise DatasetNotFoundError when ``folder`` holds no sample (``count`` is 0), naming
+        it and the files ``expected`` there, rather than make an empty dataset."""
+        if count == 0:
+            raise DatasetNotFoundError(
+                f"{self.TITLE}: no samples in {folder}, expected {expected}. {self._fetch_hint()}")
+
+    def _fetch_hint(self) -> str:
+        return (f"Fetch it with `python data_scripts/download.py {self.FETCH}`, which installs it "
+                f"under the data root {config.data_root()} (set COURSE_DATA to move it), or pass "
+                f"the folder you keep it in")
 
     def _arguments(self) -> dict:
         """The paths (as strings) and options that select this dataset's samples."""
@@ -204,6 +232,8 @@ class Sintel(_RealDataset):
                 raise io.FormatError(f"{flo}: Sintel's flow files are named frame_NNNN.flo; move "
                                      f"other files out of {flo.parent}")
             self.pairs.append((flo.parent.name, int(name.group(1))))
+        self._require_samples(len(self.pairs), self.folder / "flow",
+                              "flow files SCENE/frame_NNNN.flo")
 
     def _arguments(self) -> dict:
         return {"root": str(self.root), "split": self.split, "pass_name": self.pass_name}
@@ -215,15 +245,22 @@ class Sintel(_RealDataset):
         scene, number = self.pairs[index]
         stem = f"frame_{number:04d}"
         images = self.folder / self.pass_name / scene
-        sample = _flo_sample(images / f"{stem}.png", images / f"frame_{number + 1:04d}.png",
-                             self.folder / "flow" / scene / f"{stem}.flo")
+        flow = self.folder / "flow" / scene / f"{stem}.flo"
+        sample = _flo_sample(images / f"{stem}.png", images / f"frame_{number + 1:04d}.png", flow)
         invalid = self.folder / "invalid" / scene / f"{stem}.png"
         if invalid.exists():
-            sample["valid"] &= _map(~io.read_mask(invalid))
+            sample["valid"] &= _map(~self._mask(invalid, flow, sample["valid"]))
         occlusion = self.folder / "occlusions" / scene / f"{stem}.png"
         if occlusion.exists():
-            sample["occlusion"] = _map(io.read_mask(occlusion))
+            sample["occlusion"] = _map(self._mask(occlusion, flow, sample["valid"]))
         return sample
+
+    @staticmethod
+    def _mask(path, flow_path, valid) -> np.ndarray:
+        """The mask at ``path``, once it has the size of the flow (``valid`` is its mask)."""
+        mask = io.read_mask(path)
+        _same_size((flow_path, valid), (path, mask))
+        return mask
 
 
 # ---------------------------------------------------------------- KITTI 2015
@@ -249,6 +286,7 @@ class _Kitti2015(_RealDataset):
         self.folder = self.root / "training"
         self._require([self.folder / name for name in self.FOLDERS])
         self.ids = sorted(path.name[:6] for path in (self.folder / "image_2").glob("*_10.png"))
+        self._require_samples(len(self.ids), self.folder / "image_2", "images NNNNNN_10.png")
 
     def _arguments(self) -> dict:
         return {"root": str(self.root)}
@@ -259,8 +297,15 @@ class _Kitti2015(_RealDataset):
     def _path(self, folder: str, index: int, time: int = 10) -> Path:
         return self.folder / folder / f"{self.ids[index]}_{time}.png"
 
-    def _image(self, folder: str, index: int, time: int = 10) -> torch.Tensor:
-        return _image(io.read_image(self._path(folder, index, time)))
+    def _read(self, index: int, files: dict) -> dict:
+        """``{key: what reader returns}`` for ``files = {key: (reader, folder, time)}`` of
+        sample ``index``, once every file has the size of the first (of a reader's
+        ``(map, valid)``, the map's size counts)."""
+        paths = {key: self._path(folder, index, time) for key, (_, folder, time) in files.items()}
+        read = {key: reader(paths[key]) for key, (reader, _, _) in files.items()}
+        _same_size(*((paths[key], value[0] if isinstance(value, tuple) else value)
+                     for key, value in read.items()))
+        return read
 
 
 class KittiFlow2015(_Kitti2015):
@@ -269,8 +314,11 @@ class KittiFlow2015(_Kitti2015):
     FOLDERS = ("image_2", "flow_occ")
 
     def _sample(self, index: int) -> dict:
-        flow, valid = formats.read_kitti_flow(self._path("flow_occ", index))
-        return {"image1": self._image("image_2", index), "image2": self._image("image_2", index, 11),
+        read = self._read(index, {"image1": (io.read_image, "image_2", 10),
+                                  "image2": (io.read_image, "image_2", 11),
+                                  "flow": (formats.read_kitti_flow, "flow_occ", 10)})
+        flow, valid = read["flow"]
+        return {"image1": _image(read["image1"]), "image2": _image(read["image2"]),
                 "flow": _flow(flow), "valid": _map(valid)}
 
 
@@ -280,8 +328,11 @@ class KittiStereo2015(_Kitti2015):
     FOLDERS = ("image_2", "image_3", "disp_occ_0")
 
     def _sample(self, index: int) -> dict:
-        disparity, valid = formats.read_kitti_disparity(self._path("disp_occ_0", index))
-        return {"left": self._image("image_2", index), "right": self._image("image_3", index),
+        read = self._read(index, {"left": (io.read_image, "image_2", 10),
+                                  "right": (io.read_image, "image_3", 10),
+                                  "disparity": (formats.read_kitti_disparity, "disp_occ_0", 10)})
+        disparity, valid = read["disparity"]
+        return {"left": _image(read["left"]), "right": _image(read["right"]),
                 "disparity": _map(disparity), "valid": _map(valid)}
 
 
@@ -297,19 +348,23 @@ class KittiSceneFlow2015(_Kitti2015):
     FOLDERS = ("image_2", "image_3", "flow_occ", "disp_occ_0", "disp_occ_1")
 
     def _sample(self, index: int) -> dict:
-        flow, flow_valid = formats.read_kitti_flow(self._path("flow_occ", index))
-        disp1, disp1_valid = formats.read_kitti_disparity(self._path("disp_occ_0", index))
-        disp2, disp2_valid = formats.read_kitti_disparity(self._path("disp_occ_1", index))
-        sample = {"left1": self._image("image_2", index), "right1": self._image("image_3", index),
-                  "left2": self._image("image_2", index, 11),
-                  "right2": self._image("image_3", index, 11),
-                  "flow": _flow(flow), "disp1": _map(disp1), "disp2": _map(disp2),
-                  "valid_flow": _map(flow_valid), "valid_disp1": _map(disp1_valid),
-                  "valid_disp2": _map(disp2_valid),
-                  "valid": _map(flow_valid & disp1_valid & disp2_valid)}
+        files = {"left1": (io.read_image, "image_2", 10), "right1": (io.read_image, "image_3", 10),
+                 "left2": (io.read_image, "image_2", 11), "right2": (io.read_image, "image_3", 11),
+                 "flow": (formats.read_kitti_flow, "flow_occ", 10),
+                 "disp1": (formats.read_kitti_disparity, "disp_occ_0", 10),
+                 "disp2": (formats.read_kitti_disparity, "disp_occ_1", 10)}
         if (self.folder / "obj_map").is_dir():
-            obj_map = formats.read_kitti_obj_map(self._path("obj_map", index))
-            sample["obj_map"] = _map(obj_map).long()
+            files["obj_map"] = (formats.read_kitti_obj_map, "obj_map", 10)
+        read = self._read(index, files)
+        (flow, flow_valid), (disp1, disp1_valid), (disp2, disp2_valid) = (
+            read["flow"], read["disp1"], read["disp2"])
+        sample = {key: _image(read[key]) for key in ("left1", "right1", "left2", "right2")}
+        sample.update({"flow": _flow(flow), "disp1": _map(disp1), "disp2": _map(disp2),
+                       "valid_flow": _map(flow_valid), "valid_disp1": _map(disp1_valid),
+                       "valid_disp2": _map(disp2_valid),
+                       "valid": _map(flow_valid & disp1_valid & disp2_valid)})
+        if "obj_map" in read:
+            sample["obj_map"] = _map(read["obj_map"]).long()
         return sample
 
 

@@ -14,18 +14,21 @@ import hashlib
 import importlib.metadata
 import io
 import json
+import lzma
 import os
 import re
+import shutil
 import sys
 import tarfile
 import tempfile
+import zlib
 from pathlib import Path
 
 from course_lib.checkpoints import (KEY_LENGTH, CheckpointError, check_writable,
                                     checkpoint_folder, load_checkpoint)
 from course_lib.experiments import NOTEBOOKS, experiment
 from course_lib.io import atomic_write
-from course_lib.train import dry_run
+from course_lib.train import check_run_checkpoint, dry_run
 
 __all__ = ["ImportRefused", "export_cache", "import_cache", "main"]
 
@@ -34,6 +37,12 @@ MANIFEST = "manifest.json"
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_ENTRY_BYTES = 4 << 30
 """Largest checkpoint accepted from an archive (the full preset's biggest run is far smaller)."""
+MAX_UNPACK_RATIO = 20
+"""Most the members of an archive may add up to, as a multiple of the archive's size. Trained
+weights barely compress (a plain tar, as :func:`export_cache` writes, is about 1); a member of
+zeros compressed by gzip grows a thousand times."""
+CHUNK = 1 << 20
+"""Bytes read at a time when a member is copied and hashed."""
 _ENTRY_NAME = re.compile(r"^(?P<name>[A-Za-z0-9_.]+)-(?P<preset>tiny|class|full)-"
                          r"(?P<key>[0-9a-f]{%d})\.pt$" % KEY_LENGTH)
 
@@ -101,10 +110,8 @@ class ImportRefused(ValueError):
     """An archive of checkpoints failed a check; nothing was imported."""
 
 
-def _read_member(tar: tarfile.TarFile, member: tarfile.TarInfo, limit: int) -> bytes:
-    if member.size > limit:
-        raise ImportRefused(f"{member.name} is {member.size} bytes, more than {limit}")
-    return tar.extractfile(member).read()
+_DAMAGED = (OSError, EOFError, tarfile.TarError, zlib.error, lzma.LZMAError)
+"""What reading a truncated or corrupted tar (or its gzip, bzip2 or xz stream) raises."""
 
 
 def _expected_keys(notebook: str, preset: str, staged: Path) -> set[str]:
@@ -129,24 +136,28 @@ def import_cache(archive: str | Path) -> list[str]:
     """Install the entries of an archive made by :func:`export_cache`; their file names.
 
     Every check passes before anything is installed: a manifest, only regular files named
-    ``checkpoints/<run>-<preset>-<key>.pt`` and listed in it (no ``..``, no links), each with
-    its SHA-256, each a ``weights_only`` checkpoint, and, for runs of a notebook, a key equal to
-    the one the installed course_lib computes for that notebook and preset. Then each file is
+    ``checkpoints/<run>-<preset>-<key>.pt`` and listed in it (no ``..``, no links), each of the
+    size and with the notebook the manifest states, together at most ``MAX_UNPACK_RATIO`` times
+    the archive's size, each with its SHA-256 (computed while the file is copied in chunks, so
+    a member is never held whole in memory), each a ``weights_only`` checkpoint with the
+    entries that :mod:`course_lib.train` reads, and, for runs of a notebook, a key equal to the
+    one the installed course_lib computes for that notebook and preset. Then each file is
     written atomically into the cache.
 
     Raises:
-        ImportRefused: naming the archive, the entry and the failed check.
+        ImportRefused: naming the archive, the entry and the failed check (a truncated or
+            damaged archive included).
     """
     archive = Path(archive)
     try:
         tar = tarfile.open(archive, mode="r:*")
-    except (OSError, tarfile.TarError):
+    except _DAMAGED:
         raise ImportRefused(f"{archive} is not a readable tar archive; nothing was "
                             "imported") from None
     with tar, tempfile.TemporaryDirectory(prefix=".import-", dir=_staging_parent()) as staging:
         staged = Path(staging)
         try:
-            contents = _verified_contents(tar, staged)
+            contents = _verified_contents(tar, staged, archive.stat().st_size)
         except ImportRefused as problem:
             raise ImportRefused(f"{archive}: {problem}; nothing was imported") from None
         for notebook, preset in sorted({(e["notebook"], e["preset"]) for e in contents
@@ -160,8 +171,9 @@ def import_cache(archive: str | Path) -> list[str]:
                         f"the installed course_lib's for notebook {notebook} in the {preset} "
                         "preset (its key differs); nothing was imported")
         for entry in contents:
-            with atomic_write(checkpoint_folder() / entry["file"]) as file:
-                file.write((staged / "checkpoints" / entry["file"]).read_bytes())
+            with open(staged / "checkpoints" / entry["file"], "rb") as source, \
+                    atomic_write(checkpoint_folder() / entry["file"]) as file:
+                shutil.copyfileobj(source, file, CHUNK)
     return [entry["file"] for entry in contents]
 
 
@@ -171,46 +183,111 @@ def _staging_parent() -> Path:
     return folder
 
 
-def _verified_contents(tar: tarfile.TarFile, staged: Path) -> list[dict]:
-    members = tar.getmembers()
+def _verified_contents(tar: tarfile.TarFile, staged: Path, archive_bytes: int) -> list[dict]:
+    """The manifest entries of the checkpoints of ``tar``, each verified and copied to
+    ``staged / "checkpoints"``; ImportRefused at the first failed check.
+
+    The checks that need no member's data (names, types, sizes, manifest fields) pass for every
+    member before any checkpoint is read.
+    """
+    members = _members(tar)
+    entries = _manifest_entries(tar, members)
+    checkpoints = [(member, _listed_entry(member, entries)) for member in members
+                   if member.name != MANIFEST]
+    _check_expansion(members, archive_bytes)
+    (staged / "checkpoints").mkdir()
+    for member, entry in checkpoints:
+        target = staged / "checkpoints" / entry["file"]
+        if _stage(tar, member, target) != entry.get("sha256"):
+            raise ImportRefused(f"{member.name} does not match its SHA-256 in the manifest "
+                                "(damaged or tampered with)")
+        try:
+            check_run_checkpoint(load_checkpoint(target), member.name)
+        except CheckpointError as problem:
+            raise ImportRefused(str(problem)) from None
+    files = {entry["file"] for _, entry in checkpoints}
+    missing = sorted(set(entries) - files)
+    if missing:
+        raise ImportRefused(f"the manifest lists files that the archive lacks: {missing}")
+    return [entries[file] for file in sorted(files)]
+
+
+def _members(tar: tarfile.TarFile) -> list[tarfile.TarInfo]:
+    """Every member of ``tar`` (reading them reads the whole archive, which may be cut short)."""
+    try:
+        return tar.getmembers()
+    except _DAMAGED as problem:
+        raise ImportRefused(f"the archive is truncated or damaged ({problem})") from None
+
+
+def _read(source, size: int, name: str) -> bytes:
+    """Up to ``size`` bytes of the member ``name``; ImportRefused if the archive is truncated."""
+    try:
+        return source.read(size)
+    except _DAMAGED as problem:
+        raise ImportRefused(f"{name} cannot be read: the archive is truncated or damaged "
+                            f"({problem})") from None
+
+
+def _manifest_entries(tar: tarfile.TarFile, members: list[tarfile.TarInfo]) -> dict[str, dict]:
+    """The manifest's entries by file name, once it parses as a course_lib manifest."""
     manifests = [m for m in members if m.name == MANIFEST and m.isfile()]
     if not manifests:
         raise ImportRefused(f"no {MANIFEST}")
+    if manifests[0].size > MAX_MANIFEST_BYTES:
+        raise ImportRefused(f"{MANIFEST} is {manifests[0].size} bytes, more than "
+                            f"{MAX_MANIFEST_BYTES}")
+    text = _read(tar.extractfile(manifests[0]), MAX_MANIFEST_BYTES, MANIFEST)
     try:
-        manifest = json.loads(_read_member(tar, manifests[0], MAX_MANIFEST_BYTES))
-        entries = {entry["file"]: entry for entry in manifest["entries"]}
-    except (ValueError, KeyError, TypeError) as problem:
-        raise ImportRefused(f"{MANIFEST} is not a course_lib manifest ({problem})") from None
-    seen = set()
-    (staged / "checkpoints").mkdir()
-    for member in members:
-        if member.name == MANIFEST:
-            continue
-        folder, _, file = member.name.partition("/")
-        if not member.isfile() or folder != "checkpoints" or "/" in file or \
-                file not in entries or not _ENTRY_NAME.match(file):
-            raise ImportRefused(f"refused entry {member.name!r}: only regular files "
-                                "checkpoints/<run>-<preset>-<key>.pt listed in the manifest")
-        entry = entries[file]
-        data = _read_member(tar, member, MAX_ENTRY_BYTES)
-        if hashlib.sha256(data).hexdigest() != entry.get("sha256"):
-            raise ImportRefused(f"{member.name} does not match its SHA-256 in the manifest "
-                                "(damaged or tampered with)")
-        match = _ENTRY_NAME.match(file)
-        if (match["name"], match["preset"], match["key"]) != (entry.get("name"),
-                                                              entry.get("preset"),
-                                                              entry.get("key")):
-            raise ImportRefused(f"{member.name}: its name disagrees with the manifest")
-        (staged / "checkpoints" / file).write_bytes(data)
-        try:
-            load_checkpoint(staged / "checkpoints" / file)
-        except CheckpointError as problem:
-            raise ImportRefused(str(problem)) from None
-        seen.add(file)
-    missing = sorted(set(entries) - seen)
-    if missing:
-        raise ImportRefused(f"the manifest lists files that the archive lacks: {missing}")
-    return [entries[file] for file in sorted(seen)]
+        return {entry["file"]: entry for entry in json.loads(text)["entries"]}
+    except (ValueError, KeyError, TypeError, RecursionError) as problem:
+        raise ImportRefused(f"{MANIFEST} is not a course_lib manifest ({problem!r})") from None
+
+
+def _listed_entry(member: tarfile.TarInfo, entries: dict[str, dict]) -> dict:
+    """The manifest entry of the checkpoint ``member``, once its name, type and size and the
+    entry's fields agree (the notebook is the one whose configuration trains the run)."""
+    folder, _, file = member.name.partition("/")
+    match = _ENTRY_NAME.match(file)
+    if not member.isfile() or folder != "checkpoints" or "/" in file or \
+            file not in entries or not match:
+        raise ImportRefused(f"refused entry {member.name!r}: only regular files "
+                            "checkpoints/<run>-<preset>-<key>.pt listed in the manifest")
+    entry = entries[file]
+    if (match["name"], match["preset"], match["key"]) != (entry.get("name"),
+                                                          entry.get("preset"),
+                                                          entry.get("key")):
+        raise ImportRefused(f"{member.name}: its name disagrees with the manifest")
+    notebook = _notebook_of(match["name"])
+    if entry.get("notebook") != notebook:
+        raise ImportRefused(f"{member.name}: the manifest gives its notebook as "
+                            f"{entry.get('notebook')!r}, expected {notebook!r} (the notebook "
+                            f"whose configuration trains {match['name']!r})")
+    if member.size > MAX_ENTRY_BYTES:
+        raise ImportRefused(f"{member.name} is {member.size} bytes, more than {MAX_ENTRY_BYTES}")
+    if member.size != entry.get("bytes"):
+        raise ImportRefused(f"{member.name} is {member.size} bytes, the manifest states "
+                            f"{entry.get('bytes')!r}")
+    return entry
+
+
+def _check_expansion(members: list[tarfile.TarInfo], archive_bytes: int) -> None:
+    """ImportRefused when the members add up to more than MAX_UNPACK_RATIO times the archive."""
+    total = sum(member.size for member in members)
+    if total > MAX_UNPACK_RATIO * max(archive_bytes, 1):
+        raise ImportRefused(f"its members add up to {total} bytes, more than {MAX_UNPACK_RATIO} "
+                            f"times the archive's {archive_bytes} (MAX_UNPACK_RATIO; a "
+                            "decompression bomb?)")
+
+
+def _stage(tar: tarfile.TarFile, member: tarfile.TarInfo, target: Path) -> str:
+    """Copy ``member`` to ``target`` in chunks of CHUNK bytes; return its SHA-256."""
+    digest = hashlib.sha256()
+    with tar.extractfile(member) as source, open(target, "wb") as sink:
+        while block := _read(source, CHUNK, member.name):
+            digest.update(block)
+            sink.write(block)
+    return digest.hexdigest()
 
 
 def main(argv=None) -> int:

@@ -17,9 +17,8 @@ import functools
 import time
 from dataclasses import dataclass
 
-import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset, Subset
+from torch.utils.data import Dataset, Subset
 
 from course_lib import config, transforms
 from course_lib.datasets import (DEPTH_SAMPLE_KEYS, DepthSets, KeptSamples, capped_count,
@@ -28,7 +27,7 @@ from course_lib.losses import (CODE_BETA, PIXEL_LOSSES, dense_depth_loss,
                                scale_invariant_log_loss, smooth_l1_per_image)
 from course_lib.metrics import DepthComparison, depth_metrics, predict_depth
 from course_lib.models import build, predictions
-from course_lib.train import History, fit, steps_per_epoch, training_loader, warmup_cosine
+from course_lib.train import History, fit_adam_cosine
 
 __all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "MODEL_SETTINGS", "RUNS",
            "DepthSettings", "settings", "depth_data", "build_model", "make_loss_fn", "run_name",
@@ -133,7 +132,8 @@ def run_name(name: str, loss: str, tag: str = "") -> str:
 
 def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset,
                       chosen: DepthSettings, *, tag: str = "", freeze=None, **fit_options):
-    """Train model ``name`` with ``loss`` (Adam, cosine decay) and return ``(model, history)``.
+    """Train model ``name`` with ``loss`` (:func:`course_lib.train.fit_adam_cosine`: Adam, a
+    cosine decay to 0) and return ``(model, history)``.
 
     ``freeze``: names of top-level parts to leave untrained (the frozen-head pitfall); ``tag``
     tells runs apart in the cache; ``fit_options`` (``progress``, ``use_cache``) go to ``fit``.
@@ -143,22 +143,14 @@ def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset
     model = build_model(name, chosen)
     for part in freeze or ():
         getattr(model, part).requires_grad_(False)
-    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=chosen.lr)
     if isinstance(train_set, KeptSamples):
         train_set.restart()
-    generator = torch.Generator().manual_seed(chosen.seed)
-    drop_last = len(train_set) > chosen.batch_size  # a real split may hold less than a batch
-    train_loader = training_loader(train_set, chosen.batch_size, drop_last=drop_last,
-                                   generator=generator)
-    steps = chosen.epochs * steps_per_epoch(len(train_set), chosen.batch_size, drop_last)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
-        warmup_cosine, warmup=0, total=steps, final=0.0))
-    fit_options.setdefault("progress", False)
-    history = fit(model, train_loader, DataLoader(val_set, batch_size=chosen.batch_size),
-                  make_loss_fn(loss), optimizer, chosen.epochs, scheduler=scheduler,
-                  checkpoint=run_name(name, loss, tag),
-                  run_config={"data": chosen.data_key, "freeze": list(freeze or ()),
-                              "seed": chosen.seed, "lr_schedule": "cosine"}, **fit_options)
+    history = fit_adam_cosine(model, train_set, val_set, make_loss_fn(loss), epochs=chosen.epochs,
+                              batch_size=chosen.batch_size, lr=chosen.lr, seed=chosen.seed,
+                              checkpoint=run_name(name, loss, tag),
+                              run_config={"data": chosen.data_key, "freeze": list(freeze or ()),
+                                          "seed": chosen.seed, "lr_schedule": "cosine"},
+                              **fit_options)
     return model, history
 
 

@@ -1,6 +1,7 @@
 """Notebook 06's runs (speed from a dashcam) for the notebook, the command line (``python -m
 course_lib.experiments 06``) and ``benchmarks/speed.py``: the depth and flow nets of the geometric
-estimator (:func:`train_helpers`), the speed regressors (:func:`train_regressors`,
+estimator (:func:`train_helpers`, with the drives in :mod:`course_lib.experiments.speed_drive`,
+whose names this module re-exports), the speed regressors (:func:`train_regressors`,
 :func:`train_leak_run`, :func:`train_shortcut_runs`) and :func:`train_all` (:data:`RUNS`). The
 best epoch is chosen by the *training* loss, so that the validation numbers stay honest.
 """
@@ -12,36 +13,27 @@ import functools
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
-from torch.utils.data import DataLoader
 
 from course_lib import config
-from course_lib.classical import dis, farneback
-from course_lib.datasets import DrivePairs, SpeedItems, render_drive
-from course_lib.losses.flow import multiscale_epe
-from course_lib.metrics import predict_batches
-from course_lib.models import (SPEED_REGRESSORS, build, build_speed_regressor, predict_speeds,
-                               speed_regressor_output)
+from course_lib.datasets import SpeedItems
+from course_lib.experiments.speed_drive import (CLASSICAL_FLOWS, FRAME_STEPS,
+                                                add_helper_outputs, drive_data, train_helpers,
+                                                train_on_drive)
+from course_lib.models import (SPEED_REGRESSORS, build_speed_regressor, predict_speeds,
+                               speed_regressor_loss)
 from course_lib.speed import block_split, random_split, speed_errors
-from course_lib.synthetic.scenes import SCENERY_MODES
-from course_lib.train import EarlyStopping, fit, steps_per_epoch, warmup_cosine
-from course_lib.transforms import hflip
+from course_lib.synthetic.scenes import SCENERY_MODES, repeated_log
 
-__all__ = ["SKY_DEPTH", "NEAREST_DEPTH", "KNOTS", "HELPER_KNOTS", "ROADS", "CLASSICAL_FLOWS",
-           "FRAME_STEPS", "DEPTH_INPUTS", "LEAK_MODEL", "ONE_FRAME_MODEL", "REGRESSORS",
-           "REGRESSOR_VARIANTS", "SHORTCUT_MODELS", "SHORTCUT_VARIANTS", "RUNS", "SpeedSettings",
-           "repeated_log", "settings", "drive_data", "depth_loss", "flow_loss",
-           "regressor_run_name", "train_regressor", "train_helpers", "add_helper_outputs",
-           "train_regressors", "learned_rows", "train_leak_run", "train_shortcut_runs",
-           "train_all"]
+__all__ = ["KNOTS", "HELPER_KNOTS", "ROADS", "CLASSICAL_FLOWS", "FRAME_STEPS", "DEPTH_INPUTS",
+           "LEAK_MODEL", "ONE_FRAME_MODEL", "REGRESSORS", "REGRESSOR_VARIANTS", "SHORTCUT_MODELS",
+           "SHORTCUT_VARIANTS", "RUNS", "SpeedSettings", "settings", "drive_data", "train_helpers",
+           "add_helper_outputs", "regressor_run_name", "train_regressor", "train_regressors",
+           "learned_rows", "train_leak_run", "train_shortcut_runs", "train_all"]
 
-SKY_DEPTH, NEAREST_DEPTH = 200.0, 1.2  # metres: the depth net's range (ln Z stays positive)
 KNOTS = ((0, 12), (5, 12), (12, 28), (19, 28), (24, 16), (28, 16), (34, 0), (36, 0), (40, 8))
 HELPER_KNOTS = ((0, 20), (6, 20), (12, 6), (17, 6), (23, 32), (29, 32), (34, 0), (36, 0),
                 (40, 24))  # the speed logs (time s, speed m/s) of the class drive and helper
 ROADS = ("measured", "helper", "new")  # the drives of notebook 06 (SpeedSettings.drive)
-CLASSICAL_FLOWS = {"farneback": farneback, "dis": dis}  # a DriveData's estimated flows
-FRAME_STEPS = (0, 1, 2)  # the frame steps of the flow nets' training pairs (DrivePairs)
 DEPTH_INPUTS = {"none": None, "predicted": "predicted", "true": "true"}  # -> depth_key
 LEAK_MODEL = "NVIDIA (raw flow)"  # trained again on the paper's random split
 ONE_FRAME_MODEL = "NVIDIA (one frame)"  # frame 1 alone: a probe of the scenery shortcut
@@ -101,12 +93,6 @@ class SpeedSettings:
         return self.css_epochs if name == "FlowNet2-CSS" else self.epochs
 
 
-def repeated_log(knots, times: int, pause: float = 5.0) -> tuple:
-    """The speed log ``knots`` driven ``times`` times, ``pause`` s of ramp between the runs."""
-    period = knots[-1][0] + pause
-    return tuple((time + k * period, speed) for k in range(times) for time, speed in knots)
-
-
 def settings() -> SpeedSettings:
     """The active preset's settings (class: the defaults): the speed paper's epochs, but tiny;
     the full preset drives three times as long (the speed logs repeated), wider flow nets."""
@@ -116,89 +102,6 @@ def settings() -> SpeedSettings:
     full = dict(num_frames=2401, knots=repeated_log(KNOTS, 3), num_blocks=15, width=0.5,
                 helper_knots=repeated_log(HELPER_KNOTS, 3))
     return SpeedSettings(**config.choose(tiny=tiny, class_={}, full=full))
-
-
-def drive_data(settings: SpeedSettings, progress=None, road: str = "measured"):
-    """``(DrivingSequence, DriveData)`` of a drive of :data:`ROADS` with the hood, the
-    settings' scenery and the :data:`CLASSICAL_FLOWS` (``course_lib.datasets.render_drive``)."""
-    seed, knots, _ = settings.drive(road)
-    return render_drive(settings.num_frames, settings.size, seed, knots, settings.scenery,
-                        settings.rows, CLASSICAL_FLOWS, progress)
-
-
-def _train(model, name: str, train_set, val_set, loss_fn, settings: SpeedSettings, epochs: int,
-           road: str = "measured", run_config=None, **fit_options):
-    """Adam, a cosine decay to 0, clipping at 10; the best epoch by the training loss."""
-    drop_last = len(train_set) > settings.batch_size
-    train_loader = DataLoader(train_set, batch_size=settings.batch_size, shuffle=True,
-                              drop_last=drop_last,
-                              generator=torch.Generator().manual_seed(settings.seed))
-    trainable = [p for p in model.parameters() if p.requires_grad]  # CSS: not its frozen stage
-    optimizer = torch.optim.Adam(trainable, lr=settings.lr)
-    steps = epochs * steps_per_epoch(len(train_set), settings.batch_size, drop_last)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, functools.partial(
-        warmup_cosine, warmup=0, total=steps, final=0.0))
-    return fit(model, train_loader, DataLoader(val_set, batch_size=64), loss_fn, optimizer,
-               epochs, scheduler=scheduler, clip_grad_norm=10.0, checkpoint=name,
-               early_stopping=EarlyStopping(patience=epochs + 1, monitor="train_loss"),
-               run_config={"data": settings.drive(road)[2], "seed": settings.seed,
-                           **(run_config or {})}, **{"progress": False, **fit_options})
-
-
-def depth_loss(model, batch) -> torch.Tensor:
-    """Mean ``|y - ln Z|``, ``Z`` clamped to ``[NEAREST_DEPTH, SKY_DEPTH]``: the output ``y`` is
-    ``ln Z`` (a drive spans 1-200 m, and relative depth errors become relative speed errors)."""
-    target = torch.log(batch["depth"].clamp(NEAREST_DEPTH, SKY_DEPTH))
-    return (model(batch["image1"])[:, 0] - target).abs().mean()
-
-
-def flow_loss(model, batch) -> torch.Tensor:
-    """Notebook 03's multi-scale EPE over the levels the net predicts (FlowNet's weights)."""
-    return multiscale_epe(model.multiscale(batch["image1"], batch["image2"]), batch["flow"],
-                          batch["valid"])
-
-
-def train_helpers(data, val_idx, settings: SpeedSettings, **fit_options):
-    """Train (or reload) the geometric estimator's nets on every item of the helper drive (a
-    dashcam video has no true flow or depth), validated on ``data``'s ``val_idx``, then
-    :func:`add_helper_outputs` to ``data``: a ``UNet`` on a ResNet-18 of width 8, frame 1 ->
-    ``ln Z`` (:func:`depth_loss`), and a FlowNetC and a PWCNet (:func:`flow_loss`) on pairs
-    mirrored at random and stepped by :data:`FRAME_STEPS` (without the steps they learn a
-    place's flow from its look: notebook 06, section 4). Returns ``(depth_net, flow_nets,
-    depth_history, flow_histories)`` by name, every net in eval mode."""
-    helper = drive_data(settings, road="helper")[1]
-    torch.manual_seed(settings.seed)
-    depth_net = build("UNet", encoder=build("ResNet-18", width=8))
-    keys = ("image1", "depth")
-    depth_history = _train(depth_net, "speed_depth_unet", DrivePairs(helper, range(len(helper)),
-                           keys), DrivePairs(data, val_idx, keys), depth_loss, settings,
-                           settings.depth_epochs, "helper", {"width": 8, "target": "log"},
-                           **fit_options)
-    flow_nets, flow_histories, keys = {}, {}, ("image1", "image2", "flow", "valid")
-    for name, options in {"FlowNetC": dict(width=settings.width, stride=1,
-                                           max_displacement=settings.max_displacement),
-                          "PWCNet": {}}.items():
-        torch.manual_seed(settings.seed)
-        flow_nets[name] = build(name, **options)
-        pairs = DrivePairs(helper, range(len(helper)), keys, mirror=hflip, steps=FRAME_STEPS)
-        flow_histories[name] = _train(flow_nets[name], f"speed_{name.lower()}", pairs,
-                                      DrivePairs(data, val_idx, keys), flow_loss, settings,
-                                      settings.flow_epochs, "helper", {"augment": "hflip+steps"},
-                                      **fit_options)
-        flow_nets[name].eval()
-    depth_net.eval()
-    add_helper_outputs(data, depth_net, flow_nets)
-    return depth_net, flow_nets, depth_history, flow_histories
-
-
-def add_helper_outputs(data, depth_net, flow_nets: dict) -> None:
-    """Store every item's ``"predicted_depth"`` ``Z = exp(y)`` ``(N, H, W)`` m and ``"flownet"``
-    and ``"pwcnet"`` flow ``(N, 2, H, W)`` px in ``data.extra``."""
-    frames = [data.image1, data.image2]
-    data.extra["predicted_depth"] = predict_batches(
-        lambda image: torch.exp(depth_net(image)[:, 0]), frames[:1])
-    data.extra["flownet"] = predict_batches(flow_nets["FlowNetC"], frames)
-    data.extra["pwcnet"] = predict_batches(flow_nets["PWCNet"], frames)
 
 
 def regressor_run_name(name: str, depth_key: str | None = None, tag: str = "") -> str:
@@ -216,15 +119,12 @@ def train_regressor(name: str, data, train_idx, val_idx, settings: SpeedSettings
                                   settings.width, settings.max_displacement)
     if flow_net is not None:
         model.load_flow_stage(flow_net)
-
-    def loss_fn(model, batch):
-        return F.mse_loss(speed_regressor_output(model, name, batch), batch["speed"])
-
-    return model, _train(model, regressor_run_name(name, depth_key, tag),
-                         SpeedItems(data, train_idx, depth_key),
-                         SpeedItems(data, val_idx, depth_key), loss_fn, settings,
-                         settings.regressor_epochs(name), run_config={"split": tag},
-                         **fit_options)
+    return model, train_on_drive(model, regressor_run_name(name, depth_key, tag),
+                                 SpeedItems(data, train_idx, depth_key),
+                                 SpeedItems(data, val_idx, depth_key),
+                                 functools.partial(speed_regressor_loss, name=name), settings,
+                                 settings.regressor_epochs(name), run_config={"split": tag},
+                                 **fit_options)
 
 
 def train_regressors(data, train_idx, val_idx, settings: SpeedSettings, flow_net,

@@ -28,7 +28,7 @@ from course_lib.losses.ssim import WINDOW_SIZE, ssim_map
 
 __all__ = ["PAPER_BETA", "CODE_BETA", "masked_mean", "masked_l1", "masked_l2",
            "masked_smooth_l1", "smooth_l1_per_image", "PIXEL_LOSSES", "scale_invariant_log_loss",
-           "dense_depth_loss"]
+           "log_depth_l1", "dense_depth_loss"]
 
 PAPER_BETA = 2.0  # what the paper's text states
 CODE_BETA = 1.0  # what the UNet/FPN script ran (torch.nn.SmoothL1Loss's default)
@@ -100,6 +100,18 @@ def scale_invariant_log_loss(pred, target, valid, lam: float = 0.5) -> torch.Ten
     per_image = (log_ratio ** 2).sum(dim=(1, 2)) / count - lam * (
         log_ratio.sum(dim=(1, 2)) / count) ** 2
     return masked_mean(per_image, has_pixels)
+
+
+def log_depth_l1(log_depth: torch.Tensor, depth: torch.Tensor, near: float,
+                 far: float) -> torch.Tensor:
+    """L1 in log depth, for a net whose output ``y`` is ``ln Z`` at every pixel:
+
+    .. math:: L = \\frac{1}{N}\\sum_i \\big|\\,y_i - \\ln \\mathrm{clamp}(Z_i, z_n, z_f)\\big|
+
+    with the depth clamped to ``[near, far]`` metres (so the sky's ``inf`` becomes ``far``).
+    A log error is a relative error, ``|y - ln Z| ~ |Z_hat - Z| / Z``: for a scene that spans
+    1-200 m (a drive) the far pixels count as much as the near ones."""
+    return (log_depth - torch.log(depth.clamp(near, far))).abs().mean()
 
 
 def _gradient_l1(pred_n, target_n, valid) -> torch.Tensor:

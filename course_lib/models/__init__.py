@@ -27,7 +27,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "speed": ["FlowSpeedNet", "NvidiaSpeedNet"],
     "speed_regressors": ["SPEED_REGRESSORS", "NVIDIA_FLOW_SCALE", "hsv_flow_picture",
                          "nvidia_input", "build_speed_regressor", "speed_regressor_output",
-                         "predict_speeds"],
+                         "speed_regressor_loss", "predict_speeds"],
     "registry": ["MODELS", "build"],
     "inspection": ["predictions", "frozen_parts"],
 })

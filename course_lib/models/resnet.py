@@ -140,15 +140,20 @@ class ResNet(nn.Module):
 def load_weights(model: nn.Module, path: str | Path) -> nn.Module:
     """Load a local state-dict file (e.g. torchvision's ImageNet weights) strictly into ``model``.
 
-    Raises a ``ValueError`` naming the file when it is missing or its keys or shapes differ.
+    Raises a ``ValueError`` naming the file when it is missing, damaged, not a state dict of
+    tensors (``weights_only`` refuses a pickle that could run code), or its keys or shapes differ.
     """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no weights file at {path}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as problem:  # torch raises several types for damaged or unsafe files
+        raise ValueError(f"{path} is not a readable file of weights, a state dict of tensors "
+                         f"({type(problem).__name__}: {problem})") from None
     try:
         model.load_state_dict(state, strict=True)
-    except RuntimeError as problem:
+    except (RuntimeError, TypeError) as problem:  # TypeError: a file holding no dict
         raise ValueError(f"{path} does not fit {type(model).__name__}: {problem}") from None
     return model
 

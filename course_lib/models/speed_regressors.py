@@ -24,7 +24,8 @@ from course_lib.models.registry import build
 from course_lib.models.speed import INVERSE_DEPTH_UNIT
 
 __all__ = ["SPEED_REGRESSORS", "NVIDIA_FLOW_SCALE", "hsv_flow_picture", "nvidia_input",
-           "build_speed_regressor", "speed_regressor_output", "predict_speeds"]
+           "build_speed_regressor", "speed_regressor_output", "speed_regressor_loss",
+           "predict_speeds"]
 
 SPEED_REGRESSORS = {
     "NVIDIA (HSV picture)": ("NVIDIA", "hsv"), "NVIDIA (raw flow)": ("NVIDIA", "raw"),
@@ -110,6 +111,13 @@ def speed_regressor_output(model: nn.Module, name: str, batch: dict) -> torch.Te
     if reads in ("hsv", "raw"):
         return model(nvidia_input(batch["flow"], reads, depth))
     return model(batch["image1"], batch["image2"], depth)
+
+
+def speed_regressor_loss(model: nn.Module, batch: dict, name: str) -> torch.Tensor:
+    """The regressors' training loss, the mean squared speed error in (m/s)^2,
+    ``mean((v_hat - v)^2)``; for ``fit`` as ``functools.partial(speed_regressor_loss,
+    name=name)``."""
+    return F.mse_loss(speed_regressor_output(model, name, batch), batch["speed"])
 
 
 @torch.no_grad()

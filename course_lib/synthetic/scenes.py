@@ -24,7 +24,7 @@ from course_lib.synthetic.world import (DTYPE, Faces, Motion, Scene, TextureAtla
 __all__ = ["NYU_HORIZONTAL_FOV", "NYU_DEPTH_RANGE", "STEREO_HORIZONTAL_FOV", "STEREO_DEPTH_RANGE",
            "DRIVING_HORIZONTAL_FOV", "TEXTURELESS_CONTRAST", "texture_side", "texture_pool", "indoor_room",
            "floating_objects", "random_motion", "moved_camera", "SpeedProfile", "speed_profile",
-           "DrivingRoute", "driving_textures"]
+           "DrivingRoute", "driving_textures", "smooth_speed_log", "repeated_log"]
 
 # NYU Depth v2's Kinect: f = 518.86 px at 640 x 480 (Silberman et al., ECCV 2012, toolbox).
 NYU_HORIZONTAL_FOV = 2 * math.degrees(math.atan(320 / 518.86))
@@ -353,6 +353,13 @@ def smooth_speed_log(knots, num_frames: int, fps: float) -> np.ndarray:
     tau = np.clip((t - start) / (stop - start), 0, 1)
     low, high = speeds[segment], speeds[segment + 1]
     return low + (high - low) * (1 - np.cos(np.pi * tau)) / 2
+
+
+def repeated_log(knots, times: int, pause: float = 5.0) -> tuple:
+    """The speed log ``knots`` driven ``times`` times, ``pause`` s of ramp between the runs:
+    knot ``(t, v)`` of run ``k`` is at ``t + k (t_last + pause)``."""
+    period = knots[-1][0] + pause
+    return tuple((time + k * period, speed) for k in range(times) for time, speed in knots)
 
 
 WEAVE_AMPLITUDE = 0.8  # metres either side of the lane centre (curves=True)
