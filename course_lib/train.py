@@ -653,10 +653,8 @@ def fit(model: torch.nn.Module, train_loader, val_loader, loss_fn: LossFn,
         restore_best: load the best epoch's weights at the end (announced when it is not the
             last epoch); ``False`` keeps the last epoch's weights.
         max_steps: stop after this many optimizer steps in all (mid-epoch, then validated).
-        checkpoint: a run name. When caching is on (class and full presets, or
-            ``use_cache=True``) the run is saved after every epoch under the data root,
-            resumed if interrupted, and reloaded without training once finished
-            (:class:`RunCache`).
+        checkpoint: a run name. When caching is on (class and full presets, or ``use_cache``)
+            the run is saved after every epoch, resumed, and reloaded once finished (RunCache).
         run_config: extra settings that also key the cache (anything the key cannot see).
         device: defaults to :func:`course_lib.config.device`.
         progress: show progress bars and the closing summary.
