@@ -10,8 +10,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra as scipy_dijkstra
 
 from course_lib.planning.problems import reachable, wall_grid
-from course_lib.planning.search import (astar, breadth_first, consistency_violations, dijkstra,
-                                        distance_map, euclidean, grid_search, manhattan, octile,
+from course_lib.planning.search import (astar, breadth_first, consistency_violations,
+                                        depth_first, dijkstra, distance_map, euclidean,
+                                        grid_search, iterative_deepening, manhattan, octile,
                                         path_cost)
 
 
@@ -294,3 +295,60 @@ def test_wall_grid_is_solvable_open_and_unsolvable_closed():
     assert math.isfinite(astar(grid, start, goal)[1])
     closed, start, goal = wall_grid(60, seed=1, closed=True)
     assert closed[30].all() and astar(closed, start, goal) == ([], math.inf)
+
+
+# --- depth-first search and iterative deepening (issue 26, item 5) --------------------------
+
+@settings(max_examples=80, deadline=None)
+@given(grid_problems(), st.sampled_from([4, 8]))
+def test_dfs_and_iterative_deepening_reach_exactly_what_scipy_reaches(problem, connectivity):
+    """Both are complete: a path exists exactly when scipy's independent graph reaches the goal.
+    Iterative deepening's path has the fewest moves (scipy with unit costs); DFS's is valid,
+    never shorter, and may be longer."""
+    grid, start, goal = problem
+    fewest = scipy_distances(grid, start, connectivity, unit_costs=True)[goal]
+    deep, iddfs = (search(grid, start, goal, connectivity=connectivity)
+                   for search in (depth_first, iterative_deepening))
+    for result in (deep, iddfs):
+        assert bool(result.path) == np.isfinite(fewest)
+        if result.path:
+            assert_valid_path(grid, result.path, start, goal, result.cost, connectivity)
+    if np.isfinite(fewest):
+        assert len(iddfs.path) - 1 == fewest
+        assert len(deep.path) - 1 >= fewest
+
+
+def test_dfs_takes_a_long_way_that_bfs_and_iterative_deepening_do_not():
+    """On an open 9 x 9 grid from the centre to a neighbour: DFS dives down its first move
+    (up) and sweeps the grid before it reaches the goal; the others take one move."""
+    grid = np.zeros((9, 9), dtype=bool)
+    start, goal = (4, 4), (4, 5)
+    deep = depth_first(grid, start, goal)
+    assert len(deep.path) - 1 > 10 and deep.expanded > 10
+    assert len(iterative_deepening(grid, start, goal).path) - 1 == 1
+    assert len(breadth_first(grid, start, goal).path) - 1 == 1
+
+
+def test_iterative_deepening_searches_the_shallow_cells_again():
+    """Its expansions are the sum over the limits: more than BFS's on the same problem, and
+    exactly 1 + 5 + 13 = 19 for a goal two moves away on an open 4-connected grid (the cells
+    within 0, 1 and 2 moves of the start, each limit expanding the diamond of its radius)."""
+    grid = np.zeros((9, 9), dtype=bool)
+    result = iterative_deepening(grid, (4, 4), (4, 6))
+    bfs = breadth_first(grid, (4, 4), (4, 6))
+    assert len(result.path) - 1 == 2
+    # limits 0 and 1 expand all 1 and 5 cells; limit 2 stops as soon as it pops the goal
+    assert 1 + 5 < result.expanded <= 1 + 5 + 13 and result.expanded > bfs.expanded
+    far = iterative_deepening(grid, (4, 4), (8, 8))  # 8 moves: 9 limits, each a larger diamond
+    assert len(far.path) - 1 == 8
+    assert far.expanded > 4 * breadth_first(grid, (4, 4), (8, 8)).expanded
+
+
+def test_iterative_deepening_stops_at_max_depth_and_on_unreachable_goals():
+    grid = np.zeros((5, 5), dtype=bool)
+    grid[:, 2] = True  # a wall across
+    assert iterative_deepening(grid, (0, 0), (0, 4)).path == []
+    assert depth_first(grid, (0, 0), (0, 4)).path == []
+    open_grid = np.zeros((5, 5), dtype=bool)
+    assert iterative_deepening(open_grid, (0, 0), (4, 4), max_depth=7).path == []
+    assert len(iterative_deepening(open_grid, (0, 0), (4, 4), max_depth=8).path) == 9

@@ -1,5 +1,6 @@
 """Path planning around what the camera sees: occupancy grids (also from a depth map), A*,
-Dijkstra and breadth-first search on grids, RRT, RRT* and PRM in a continuous world, smoothing."""
+Dijkstra, breadth-first and depth-first search and iterative deepening on grids, RRT, RRT* and
+PRM in a continuous world, smoothing."""
 
 from course_lib.planning.grids import cell_centres, cell_of, grid_from_boxes, inflate
 from course_lib.planning.occupancy import (OccupancyGrid, far_goal, grid_from_depth,
@@ -11,12 +12,14 @@ from course_lib.planning.sampling import (TreePlan, free_space, gamma_lower_boun
                                           robot_margin, rrt, rrt_star, segment_clearance,
                                           segment_is_free, shortcut_smooth)
 from course_lib.planning.search import (HEURISTICS, SearchResult, astar, breadth_first,
-                                        consistency_violations, dijkstra, distance_map,
-                                        grid_search, manhattan, octile, path_cost)
+                                        consistency_violations, depth_first, dijkstra,
+                                        distance_map, grid_search, iterative_deepening,
+                                        manhattan, octile, path_cost)
 
 __all__ = ["COMPARISON_COLUMNS", "DepthPlan", "HEURISTICS", "OccupancyGrid", "Roadmap",
            "SearchResult", "TIMING_COLUMNS", "TreePlan", "astar", "breadth_first", "cell_centres",
-           "cell_of", "compare_plans", "consistency_violations", "dijkstra", "distance_map",
+           "cell_of", "compare_plans", "consistency_violations", "depth_first", "dijkstra",
+           "distance_map", "iterative_deepening",
            "far_goal", "free_space", "gamma_lower_bound", "grid_from_boxes", "grid_from_depth",
            "grid_search", "ground_to_image", "inflate", "level_points", "manhattan", "octile",
            "path_cost", "path_length",

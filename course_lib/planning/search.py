@@ -1,4 +1,5 @@
-"""Shortest paths on an occupancy grid: breadth-first search, Dijkstra and A*.
+"""Shortest paths on an occupancy grid: breadth-first search, Dijkstra and A*; depth-first search
+and iterative deepening, for what they do and do not guarantee.
 
 The grid is a graph. Cell ``(row, col)`` is a node; it is blocked where ``grid[row, col]`` is
 True. With ``connectivity=4`` a cell links to its four side neighbours at cost 1; with
@@ -46,8 +47,8 @@ from typing import Callable
 import numpy as np
 
 __all__ = ["SQRT2", "Cell", "octile", "euclidean", "manhattan", "zero", "HEURISTICS",
-           "SearchResult", "grid_search", "astar", "dijkstra", "breadth_first", "path_cost",
-           "distance_map", "consistency_violations"]
+           "SearchResult", "grid_search", "astar", "dijkstra", "breadth_first", "depth_first",
+           "iterative_deepening", "path_cost", "distance_map", "consistency_violations"]
 
 SQRT2 = math.sqrt(2.0)
 Cell = tuple[int, int]
@@ -299,6 +300,101 @@ def breadth_first(grid, start: Cell, goal: Cell, *, connectivity: int = 4) -> Se
                 continue
             parent[(r, c)] = cell
             queue.append((r, c))
+    return SearchResult([], math.inf, expanded, expanded_mask)
+
+
+def _neighbours(grid: np.ndarray, cell: Cell, moves) -> list[Cell]:
+    """The free cells one allowed move away from ``cell`` (inside the grid, no corner cutting)."""
+    height, width = grid.shape
+    row, col = cell
+    found = []
+    for dr, dc, _ in moves:
+        r, c = row + dr, col + dc
+        if not (0 <= r < height and 0 <= c < width) or grid[r, c]:
+            continue
+        if dr and dc and (grid[row + dr, col] or grid[row, col + dc]):
+            continue
+        found.append((r, c))
+    return found
+
+
+def _walk_back(goal: Cell, parent: dict) -> list[Cell]:
+    """The path from the start (whose parent is ``None``) to ``goal`` through ``parent``."""
+    path = [goal]
+    while parent[path[-1]] is not None:
+        path.append(parent[path[-1]])
+    return path[::-1]
+
+
+def depth_first(grid, start: Cell, goal: Cell, *, connectivity: int = 4) -> SearchResult:
+    """Depth-first search: a LIFO stack follows one branch as deep as it goes before it backs up.
+
+    Each cell is expanded at most once (a visited set), so on a finite grid DFS finds a path
+    whenever one exists (it is *complete*), in ``O(cells)`` time. It is not *optimal*: the path
+    is whatever branch reached the goal first, often far longer than the fewest moves. Its
+    memory is the stack (the cells waiting, up to all of them), not better than BFS on a grid.
+    ``expanded`` counts the cells taken off the stack and expanded.
+    """
+    grid = _check_query(grid, start, goal)
+    moves = _moves(connectivity)
+    start, goal = tuple(start), tuple(goal)
+    parent: dict = {}
+    expanded_mask = np.zeros(grid.shape, dtype=bool)
+    stack = [(start, None)] if not (grid[start] or grid[goal]) else []
+    while stack:
+        cell, came_from = stack.pop()
+        if cell in parent:
+            continue  # reached before along another branch
+        parent[cell] = came_from
+        expanded_mask[cell] = True
+        if cell == goal:
+            path = _walk_back(goal, parent)
+            return SearchResult(path, path_cost(path), len(parent), expanded_mask)
+        # pushed in reverse, so that the first move of _moves is tried first
+        stack.extend((n, cell) for n in reversed(_neighbours(grid, cell, moves))
+                     if n not in parent)
+    return SearchResult([], math.inf, len(parent), expanded_mask)
+
+
+def iterative_deepening(grid, start: Cell, goal: Cell, *, connectivity: int = 4,
+                        max_depth: int | None = None) -> SearchResult:
+    """Iterative deepening: depth-first searches limited to ``L = 0, 1, 2, ...`` moves.
+
+    The first limit at which the goal is reached is its number of moves from the start, so the
+    path has the fewest moves, as breadth-first search's (optimal when moves cost the same),
+    while one search holds only its current branch. Within one limit a cell is searched again
+    only when reached by fewer moves than before (on a grid, a path that may revisit cells
+    would make a limited DFS exponential). The price: every limit searches the shallow cells
+    again, so ``expanded`` (the sum over all limits) is several times BFS's. Stops at
+    ``max_depth`` moves (default: the number of free cells, beyond which no path can exist).
+    """
+    grid = _check_query(grid, start, goal)
+    moves = _moves(connectivity)
+    start, goal = tuple(start), tuple(goal)
+    expanded_mask = np.zeros(grid.shape, dtype=bool)
+    if grid[start] or grid[goal]:
+        return SearchResult([], math.inf, 0, expanded_mask)
+    limit_max = int((~grid).sum()) if max_depth is None else max_depth
+    expanded = 0
+    for limit in range(limit_max + 1):
+        moves_to, parent, stack, deepest = {start: 0}, {start: None}, [start], 0
+        while stack:
+            cell = stack.pop()
+            expanded += 1
+            expanded_mask[cell] = True
+            if cell == goal:
+                path = _walk_back(goal, parent)
+                return SearchResult(path, path_cost(path), expanded, expanded_mask)
+            depth = moves_to[cell]
+            deepest = max(deepest, depth)
+            if depth == limit:
+                continue
+            for n in reversed(_neighbours(grid, cell, moves)):
+                if depth + 1 < moves_to.get(n, math.inf):
+                    moves_to[n], parent[n] = depth + 1, cell
+                    stack.append(n)
+        if deepest < limit:
+            break  # every reachable cell was within the limit: the goal is unreachable
     return SearchResult([], math.inf, expanded, expanded_mask)
 
 
