@@ -276,7 +276,6 @@ def breadth_first(grid, start: Cell, goal: Cell, *, connectivity: int = 4) -> Se
     counts the cells taken off the queue.
     """
     grid = _check_query(grid, start, goal)
-    height, width = grid.shape
     moves = _moves(connectivity)
     parent = {tuple(start): None}
     expanded_mask = np.zeros(grid.shape, dtype=bool)
@@ -287,19 +286,12 @@ def breadth_first(grid, start: Cell, goal: Cell, *, connectivity: int = 4) -> Se
         expanded_mask[cell] = True
         expanded += 1
         if cell == tuple(goal):
-            path = [cell]
-            while parent[path[-1]] is not None:
-                path.append(parent[path[-1]])
-            return SearchResult(path[::-1], path_cost(path), expanded, expanded_mask)
-        row, col = cell
-        for dr, dc, _ in moves:
-            r, c = row + dr, col + dc
-            if not (0 <= r < height and 0 <= c < width) or grid[r, c] or (r, c) in parent:
-                continue
-            if dr and dc and (grid[row + dr, col] or grid[row, col + dc]):
-                continue
-            parent[(r, c)] = cell
-            queue.append((r, c))
+            path = _walk_back(cell, parent)
+            return SearchResult(path, path_cost(path), expanded, expanded_mask)
+        for neighbour in _neighbours(grid, cell, moves):
+            if neighbour not in parent:
+                parent[neighbour] = cell
+                queue.append(neighbour)
     return SearchResult([], math.inf, expanded, expanded_mask)
 
 
