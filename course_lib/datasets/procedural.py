@@ -66,10 +66,13 @@ def check_size(name: str, size, minimum: int = 8) -> tuple[int, int]:
 
 
 def check_real(name: str, argument: str, value) -> float:
-    """``value`` as a float; a TypeError naming the argument for anything else (a string)."""
+    """``value`` as a finite float; a TypeError naming the argument for anything else (a
+    string), a ValueError for NaN and infinities (no scene has an infinite noise or motion)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} expects {argument} to be a real number, got {value!r} "
                         f"({type(value).__name__})")
+    if not math.isfinite(value):
+        raise ValueError(f"{name} expects {argument} to be a finite number, got {value}")
     return float(value)
 
 

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 import torch
 
-from course_lib.datasets.procedural import ProceduralDataset, check_count, check_real
+from course_lib.datasets.procedural import ProceduralDataset, check_count, check_real, check_size
 from course_lib.geometry import PinholeCamera
 from course_lib.synthetic.scenes import (NYU_DEPTH_RANGE, NYU_HORIZONTAL_FOV, STEREO_HORIZONTAL_FOV,
                                          DrivingRoute, driving_textures,
@@ -341,16 +341,16 @@ class DrivingSequence(ProceduralDataset):
                  frame_speeds=None, curves: bool = False, scenery: str = "independent",
                  brightness_change: float = 0.0, noise_std: float = 0.0, num_textures: int = 48,
                  transform: Callable | None = None):
-        checks = [(num_frames >= 2, "num_frames >= 2"), (fps > 0, "fps > 0"),
-                  (len(size) == 2 and min(size) >= 8, "size = (H, W) with H, W >= 8"),
-                  (brightness_change > -1, "brightness_change > -1"),
-                  (noise_std >= 0, "noise_std >= 0")]
-        for ok, expected in checks:
-            if not ok:
-                raise ValueError(f"DrivingSequence expects {expected}, "
-                                 f"got num_frames={num_frames}, "
-                                 f"size={size}, fps={fps}, brightness_change={brightness_change}, "
-                                 f"noise_std={noise_std}")
+        num_frames = check_count("DrivingSequence", "num_frames", num_frames, 2)
+        seed = check_count("DrivingSequence", "seed", seed)
+        size = check_size("DrivingSequence", size)
+        fps = check_real("DrivingSequence", "fps", fps)
+        brightness_change = check_real("DrivingSequence", "brightness_change", brightness_change)
+        noise_std = check_real("DrivingSequence", "noise_std", noise_std)
+        if fps <= 0 or brightness_change <= -1 or noise_std < 0:
+            raise ValueError(f"DrivingSequence expects fps > 0, brightness_change > -1 and "
+                             f"noise_std >= 0, got fps={fps}, brightness_change="
+                             f"{brightness_change}, noise_std={noise_std}")
         if frame_speeds is not None:
             frame_speeds = np.asarray(frame_speeds, dtype=np.float64)
             if (frame_speeds.shape != (num_frames,) or not np.isfinite(frame_speeds).all()
@@ -361,7 +361,7 @@ class DrivingSequence(ProceduralDataset):
         self.num_frames, self.seed, self.fps = num_frames, seed, fps
         self.occluder, self.traffic, self.curves = occluder, traffic, curves
         self.frame_speeds = frame_speeds
-        self.size = (int(size[0]), int(size[1]))
+        self.size = size
         self.brightness_change, self.noise_std = brightness_change, noise_std
         self.transform = transform
         rng = np.random.default_rng([seed, TEXTURE_POOL_KEY])

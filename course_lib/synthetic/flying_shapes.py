@@ -89,7 +89,10 @@ class FlyingShapesOptions:
 
     def __post_init__(self):
         low, high = self.num_shapes
+        reals = (self.max_translation, self.max_rotation, self.max_scale_change,
+                 self.photo_probability, self.brightness_change, self.noise_std)
         checks = [
+            (all(np.isfinite(value) for value in reals), "finite numbers (no NaN or inf)"),
             (self.max_translation >= 0, "max_translation >= 0"),
             (0 <= self.max_rotation <= 180, "0 <= max_rotation <= 180 (degrees)"),
             (0 <= self.max_scale_change < 1, "0 <= max_scale_change < 1"),
