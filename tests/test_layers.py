@@ -25,6 +25,8 @@ GROUPS = {
     "training": {"train", "estimates"},  # the loop and what it costs
     "experiments": {"experiments"},     # each notebook's runs: wiring only
     "figures": {"viz"},
+    "exercises": {"exercises"},         # the notebooks' exercises: inputs and references
+    "teaching": {"instructor"},         # student notebooks, autograding, the course's site
 }
 """The top-level parts of course_lib (modules or packages), in groups."""
 
@@ -36,6 +38,8 @@ MAY_IMPORT = {
     "training": {"base", "training"},
     "experiments": {"base", "synthetic", "data", "methods", "training", "experiments"},
     "figures": {"base", "methods", "figures"},
+    "exercises": {"base", "synthetic", "data", "methods", "exercises"},
+    "teaching": {"base", "exercises", "teaching"},
 }
 """The layer table: which groups each group may import (a group not listed is an inversion)."""
 

@@ -1,13 +1,16 @@
-"""Boxes on images, detections next to ground truth, precision-recall curves."""
+"""Boxes on images, detections next to ground truth, precision-recall curves, and non-maximum
+suppression to explore with a slider."""
 
 from __future__ import annotations
 
 import matplotlib.pyplot as plt
 import numpy as np
+import torch
 
+from course_lib.detection import batched_nms
 from course_lib.viz.images import to_numpy_image
 
-__all__ = ["CLASS_COLOURS", "draw_boxes", "show_detections", "plot_precision_recall"]
+__all__ = ["CLASS_COLOURS", "draw_boxes", "show_detections", "plot_precision_recall", "explore_nms"]
 
 CLASS_COLOURS = ("tab:orange", "tab:cyan", "tab:pink", "tab:olive", "tab:purple", "tab:red")
 
@@ -69,3 +72,40 @@ def plot_precision_recall(curves: dict, ap: dict, class_names, ax=None, title: s
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="lower left")
     return ax
+
+
+def explore_nms(image, boxes, scores, labels=None, *, iou_threshold: float = 0.5,
+                score_threshold: float = 0.3):
+    """Greedy non-maximum suppression at ``iou_threshold`` on scored boxes, before and after.
+
+    Of the boxes scoring at least ``score_threshold``, NMS keeps the best one, removes every
+    box of its class whose IoU with it is *greater* than the threshold, and repeats
+    (:func:`course_lib.detection.batched_nms`). A threshold of 1 removes nothing; a low one
+    can also remove a second object that overlaps the first. Right: the number of boxes kept
+    at every threshold, the chosen one marked. Boxes are drawn in their class's colour.
+
+    Args:
+        image: ``(3, H, W)`` in [0, 1]; boxes: ``(N, 4)`` xyxy pixels; scores: ``(N,)``;
+            labels: ``(N,)`` classes ``1..K`` (None: one class).
+    """
+    labels = torch.ones(len(boxes), dtype=torch.int64) if labels is None else labels
+    confident = torch.where(scores >= score_threshold)[0]
+    boxes, scores, labels = boxes[confident], scores[confident], labels[confident]
+    kept = batched_nms(boxes, scores, labels, iou_threshold)
+    thresholds = np.linspace(0, 1, 21)
+    counts = [len(batched_nms(boxes, scores, labels, float(t))) for t in thresholds]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4), layout="constrained",
+                             gridspec_kw={"width_ratios": [1, 1, 1.1]})
+    for axis, pick, title in ((axes[0], torch.arange(len(boxes)), "before NMS"),
+                              (axes[1], kept, f"after NMS at IoU > {iou_threshold:.2f}")):
+        axis.imshow(to_numpy_image(image))
+        draw_boxes(axis, boxes[pick], labels[pick], linewidth=0.8)
+        axis.set_title(f"{title}: {len(pick)} boxes", fontsize=9)
+        axis.axis("off")
+    axes[2].step(thresholds, counts, where="post", color="k")
+    axes[2].plot(iou_threshold, len(kept), "o", color="tab:red")
+    axes[2].set(xlabel="IoU threshold", ylabel="boxes kept", ylim=(0, None),
+                title="boxes kept at each threshold")
+    fig.suptitle(f"{len(boxes)} boxes with score >= {score_threshold:.2f}; NMS keeps {len(kept)}",
+                 fontsize=10)
+    return fig

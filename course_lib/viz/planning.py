@@ -1,5 +1,5 @@
 """Plans drawn: grids with expanded nodes and paths, RRT trees, occupancy seen from depth,
-and a ground path drawn back onto the camera image.
+a ground path drawn back onto the camera image, and weighted A* to explore with a slider.
 
 Every grid is drawn with ``origin="lower"`` so that rows (``y`` or forward ``z``) go up, with a
 legend for its categorical colours (free, blocked, unknown, expanded) instead of a colour bar.
@@ -13,11 +13,12 @@ from matplotlib.collections import LineCollection
 from matplotlib.colors import ListedColormap
 from matplotlib.patches import Patch, Rectangle
 
+from course_lib.planning.search import grid_search
 from course_lib.viz.images import to_numpy_image
 
 __all__ = ["STATE_COLOURS", "show_grid_search", "draw_obstacles", "show_tree", "show_roadmap",
            "show_occupancy",
-           "show_path_on_image", "plot_length_curves"]
+           "show_path_on_image", "plot_length_curves", "explore_weighted_astar"]
 
 STATE_COLOURS = {"free": "#ffffff", "unknown": "#b8b8b8", "blocked": "#202020",
                  "inflated": "#7a6a9a", "expanded": "#9ecae1"}
@@ -194,3 +195,38 @@ def plot_length_curves(runs: dict, reference: float | None = None, end: int | No
     axis.set(xlabel="samples drawn", ylabel="path length (m)", title=title)
     axis.legend(fontsize=7)
     return axis
+
+
+def explore_weighted_astar(grid, start, goal, *, weight: float = 1.0,
+                           sweep=(1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)):
+    """Weighted A* at ``weight`` against A* (``w = 1``), with the octile heuristic ``h``:
+
+    .. math:: f(n) = g(n) + w\\, h(n), \\qquad C_w \\le w\\, C^* \\ \\text{for an admissible } h.
+
+    A larger ``w`` pulls the search towards the goal: fewer expanded cells, a path that may be
+    longer (never by more than the factor ``w``). Left: the search at ``weight``
+    (:func:`show_grid_search`); right: expanded cells and path cost over the optimum for every
+    ``w`` of ``sweep`` (:func:`course_lib.planning.grid_search`), the chosen one marked.
+
+    Args:
+        grid: ``(H, W)`` bool, True = blocked; start, goal: cells ``(row, col)``.
+    """
+    runs = {w: grid_search(grid, start, goal, weight=w) for w in sorted({1.0, weight, *sweep})}
+    optimal, result = runs[1.0], runs[weight]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), layout="constrained")
+    title = (f"w = {weight:.2f}: {result.expanded} expanded (A*: {optimal.expanded}), "
+             f"path {result.cost / optimal.cost:.3f} x optimal (bound {weight:.2f})\n"
+             "dashed: A*'s optimal path")
+    show_grid_search(axes[0], grid, result, start, goal, title=title)
+    rows, cols = np.array(optimal.path, dtype=float).reshape(-1, 2).T
+    axes[0].plot(cols, rows, "k--", linewidth=1)
+    weights = list(runs)
+    axes[1].plot(weights, [run.expanded for run in runs.values()], "o-", color="tab:blue")
+    axes[1].set(xlabel="heuristic weight w", ylabel="expanded cells", ylim=(0, None),
+                title="fewer expansions, longer paths")
+    axes[1].yaxis.label.set_color("tab:blue")
+    ratio = axes[1].twinx()
+    ratio.plot(weights, [run.cost / optimal.cost for run in runs.values()], "s-", color="tab:red")
+    ratio.set_ylabel("path cost / optimal", color="tab:red")
+    axes[1].axvline(weight, color="0.4", linestyle="--")
+    return fig
