@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-from course_lib.instructor import site
+from course_lib.instructor import site, site_check
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -113,7 +113,7 @@ def test_every_notebook_gets_a_page_and_the_manifest_counts_its_figures(built):
 
 
 def test_the_built_site_has_no_problem(built):
-    assert site.check_site(built.out) == []
+    assert site_check.check_site(built.out) == []
 
 
 def test_the_figure_and_the_markdown_image_are_embedded_as_whole_pngs(built):
@@ -194,7 +194,7 @@ def test_the_check_reports_a_broken_site(built, tmp_path, breakage):
     breaks, words = BREAKAGES[breakage]
     out = shutil.copytree(built.out, tmp_path / "site")
     breaks(out)
-    problems = site.check_site(out)
+    problems = site_check.check_site(out)
     assert any(all(word in problem for word in words) for problem in problems), problems
 
 

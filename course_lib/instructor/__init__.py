@@ -2,7 +2,7 @@
 
 ``python -m course_lib.instructor --help`` lists the commands; the modules are
 ``notebooks`` (nbgrader's markers and metadata), ``generate`` (``instructor/`` ->
-``notebooks/``), ``autograde`` and ``site``.
+``notebooks/``), ``autograde``, ``site`` (build the website) and ``site_check``.
 """
 
 from course_lib._lazy import attach
@@ -11,5 +11,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "notebooks": ["NotebookSourceError", "student_version", "read_notebook", "write_notebook"],
     "generate": ["stale"],
     "autograde": ["autograde", "Report", "run_in_kernel", "run_in_process"],
-    "site": ["build_site", "check_site", "SiteError"],
+    "site": ["build_site", "SiteError"],
+    "site_check": ["check_site"],
 })
