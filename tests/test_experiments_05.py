@@ -21,7 +21,8 @@ from cache_helpers import as_rank_0_of, trap_training
 
 def small_training(**changes):
     base = stereo.StereoSettings(size=(64, 64), n_train=8, n_val=4, n_test=4, width=0.125,
-                                 max_displacement=2, epochs=1, batch_size=4, warmup=2)
+                                 max_displacement=2, epochs=1, batch_size=4, warmup=2,
+                                 self_supervised_epochs=1)
     return dataclasses.replace(base, **changes)
 
 
@@ -36,13 +37,13 @@ def shrunk(tmp_path, monkeypatch):
 def test_train_all_caches_one_file_per_run_and_the_notebooks_calls_reload_them(shrunk,
                                                                                monkeypatch):
     models = stereo.train_all(use_cache=True, progress=False)
-    assert list(models) == list(stereo.MODELS)
+    assert list(models) == [*stereo.MODELS, "CostVolumeStereo (self-supervised)"]
     cached = sorted(path.name.split("-")[0] for path in shrunk.glob("*.pt"))
     assert cached == sorted(stereo.RUNS)
 
     trap_training(monkeypatch)
     again = stereo.train_all(use_cache=True, progress=False)
-    for name in stereo.MODELS:  # reloaded: the very same weights
+    for name in models:  # reloaded: the very same weights
         for trained, loaded in zip(models[name].state_dict().values(),
                                    again[name].state_dict().values()):
             assert torch.equal(trained, loaded)
@@ -66,7 +67,7 @@ def test_planning_lists_every_run_as_not_cached_and_trains_nothing(shrunk, monke
         models = stereo.train_all(use_cache=True, progress=False)
     assert [run["name"] for run in plan] == list(stereo.RUNS)
     assert not any(run["cached"] for run in plan) and not list(shrunk.glob("*.pt"))
-    assert list(models) == list(stereo.MODELS)
+    assert list(models) == [*stereo.MODELS, "CostVolumeStereo (self-supervised)"]
 
 
 def test_learning_rate_warms_up_linearly_then_follows_the_cosine_to_its_floor():

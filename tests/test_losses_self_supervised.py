@@ -14,8 +14,9 @@ import pytest
 import torch
 from skimage.metrics import structural_similarity
 
-from course_lib.losses.self_supervised import (appearance_loss, box_ssim_map,
-                                               disparity_smoothness, left_right_consistency,
+from course_lib.losses.self_supervised import (SelfSupervisedStereoLoss, appearance_loss,
+                                               box_ssim_map, disparity_smoothness,
+                                               left_right_consistency,
                                                stereo_self_supervised_loss, warp_by_disparity)
 
 ALPHA = 0.85
@@ -229,6 +230,59 @@ def test_the_stereo_loss_is_zero_for_the_true_disparities_and_records_its_parts(
     assert min(parts[name].item() for name in ("appearance", "smoothness", "consistency")) > 0
     parts["loss"].backward()
     assert disp_left.grad.abs().sum() > 0 and disp_right.grad.abs().sum() > 0
+
+
+class ChannelAsDisparity(torch.nn.Module):
+    """A stand-in stereo net: its ``[refined, coarse]`` maps are the left input's red channel
+    times 10 and 5, so which image each call saw can be read off its output."""
+
+    def multiscale(self, left, right):
+        return [10 * left[:, :1], 5 * left[:, :1]]
+
+
+class ConstantNet(torch.nn.Module):
+    """A stand-in stereo net that finds the same disparity everywhere."""
+
+    def __init__(self, value):
+        super().__init__()
+        self.value = value
+
+    def multiscale(self, left, right):
+        return [torch.full_like(left[:, :1], float(self.value))] * 2
+
+
+def test_the_right_view_disparity_is_the_nets_answer_on_the_mirrored_pair():
+    left, right = textured(10), textured(11)
+    lefts, rights = SelfSupervisedStereoLoss.disparities(ChannelAsDisparity(), left, right)
+    assert torch.equal(lefts[0], 10 * left[:, :1]) and torch.equal(lefts[1], 5 * left[:, :1])
+    # mirrored, the right view is the net's "left" input; flipped back it is the right view
+    assert torch.equal(rights[0], 10 * right[:, :1]) and torch.equal(rights[1], 5 * right[:, :1])
+
+
+def test_the_label_free_loss_is_the_weighted_stereo_loss_with_the_papers_balance():
+    left, right = textured(12), textured(13)
+    batch = {"left": left, "right": right}  # no disparity, no valid: the labels are not needed
+    values = SelfSupervisedStereoLoss()(ChannelAsDisparity(), batch)
+    width = left.shape[-1]
+    parts = [stereo_self_supervised_loss(scale * left[:, 0], scale * right[:, 0], left, right,
+                                         consistency=1.0 / width) for scale in (10, 5)]
+    assert values["loss"].item() == pytest.approx(
+        (parts[0]["loss"] + 0.5 * parts[1]["loss"]).item(), rel=1e-6)
+    assert values["consistency"].item() == pytest.approx(parts[0]["consistency"].item())
+    fixed = SelfSupervisedStereoLoss(consistency=1.0)(ChannelAsDisparity(), batch)
+    assert fixed["loss"].item() > values["loss"].item()  # W times the paper's weight
+
+
+def test_a_net_that_finds_the_true_shift_scores_lower_than_one_that_finds_none():
+    shift = 3
+    left = textured(14)
+    batch = {"left": left, "right": right_from_left(left, shift)}
+    loss = SelfSupervisedStereoLoss()
+    right_answer, no_answer = loss(ConstantNet(shift), batch), loss(ConstantNet(0), batch)
+    assert right_answer["appearance"].item() < 0.2 * no_answer["appearance"].item()
+    assert right_answer["consistency"].item() == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="gives 2 disparity maps but the loss has 3 weights"):
+        SelfSupervisedStereoLoss(weights=(1, 1, 1))(ConstantNet(shift), batch)
 
 
 def test_disparity_may_carry_a_channel_of_one():

@@ -1,9 +1,10 @@
-"""The stereo experiments of notebook 05: one definition of the training of its three nets.
+"""The stereo experiments of notebook 05: one definition of the training of its four runs.
 
 Notebook 07 (scene flow) trains its disparity net with :func:`train_stereo_net` and a
 :class:`StereoSettings` of its own, and ``python -m course_lib.experiments 05`` runs
-:func:`train_all`, which trains (or reloads) exactly the notebook's three runs (:data:`RUNS`):
-DispNetS, DispNetC and CostVolumeStereo.
+:func:`train_all`, which trains (or reloads) exactly the notebook's four runs (:data:`RUNS`):
+DispNetS, DispNetC and CostVolumeStereo with the ground truth, and CostVolumeStereo from the
+pairs alone (:func:`train_self_supervised`).
 
 Clean and hard scenes. The "hard" pairs are the same kind of StereoScenes seen by imperfect
 cameras (:data:`HARD_CAMERA`: a gain difference between the views, sensor noise, a blurred
@@ -37,7 +38,8 @@ from torch.utils.data import ConcatDataset, DataLoader, Subset
 from course_lib import config
 from course_lib.datasets import KeptSamples, StereoScenes
 from course_lib.datasets.procedural import spread_share
-from course_lib.losses import LOSS_WEIGHT_SCHEDULE, CascadeLoss, ScheduledDisparityLoss
+from course_lib.losses import (LOSS_WEIGHT_SCHEDULE, CascadeLoss, ScheduledDisparityLoss,
+                               SelfSupervisedStereoLoss)
 from course_lib.metrics import epe
 from course_lib.models import build
 from course_lib.train import (EarlyStopping, History, fit, steps_per_epoch, training_loader,
@@ -45,10 +47,12 @@ from course_lib.train import (EarlyStopping, History, fit, steps_per_epoch, trai
 
 __all__ = ["MODELS", "RUNS", "FINAL_LR_FACTOR", "PAIR_KEYS", "HARD_CAMERA", "FLYINGTHINGS_TRAIN",
            "SPLITS", "StereoSettings", "settings", "split_scenes", "stereo_split", "model_settings",
-           "learning_rate_schedule", "disparity_epe", "train_stereo_net", "train_all"]
+           "learning_rate_schedule", "disparity_epe", "train_stereo_net", "SELF_SUPERVISED_RUN",
+           "train_self_supervised", "train_all"]
 
 MODELS = ("DispNetS", "DispNetC", "CostVolumeStereo")
-RUNS = tuple(name.lower() for name in MODELS)  # the checkpoints notebook 05 trains, in order
+SELF_SUPERVISED_RUN = "costvolumestereo_self_supervised"
+RUNS = (*(name.lower() for name in MODELS), SELF_SUPERVISED_RUN)  # notebook 05's checkpoints
 # Real-camera nuisances of the hard scenes (StereoScenes options): the right view 20 % brighter,
 # sensor noise of 3 % of the range, the right lens out of focus (sigma 1 px), and a quarter of
 # the textures nearly flat. Measured on 20 held-out pairs (128 x 192), census block matching
@@ -87,6 +91,7 @@ class StereoSettings:
     seeds: tuple[int, int, int] = (1, 2, 3)  # train, validation, test
     hard_fraction: float = 0.0
     seed: int = 0  # initial weights and batch order (``seeds`` pick the scenes)
+    self_supervised_epochs: int = 0  # of CostVolumeStereo trained from the pairs alone
 
 
 def settings() -> StereoSettings:
@@ -106,7 +111,8 @@ def settings() -> StereoSettings:
                           max_displacement=config.choose(tiny=4, class_=8, full=32),
                           epochs=config.choose(tiny=2, class_=10, full=30),
                           warmup=config.choose(tiny=4, class_=200, full=2000),
-                          decay="cosine", hard_fraction=0.5)
+                          decay="cosine", hard_fraction=0.5,
+                          self_supervised_epochs=config.choose(tiny=1, class_=3, full=30))
 
 
 def split_scenes(training, split: str) -> tuple[int, int]:
@@ -205,9 +211,41 @@ def train_stereo_net(name: str, training: StereoSettings | None = None, *, progr
     return model.eval(), history
 
 
+def train_self_supervised(training: StereoSettings | None = None, *, progress: bool = True,
+                          **fit_options) -> tuple[torch.nn.Module, History]:
+    """CostVolumeStereo trained from the rectified pairs alone (MonoDepth's losses,
+    :class:`~course_lib.losses.SelfSupervisedStereoLoss`), on the pairs of
+    :func:`train_stereo_net`, for ``training.self_supervised_epochs`` with the same recipe.
+
+    No label is used to train or to choose the weights: the best epoch is the one with the
+    lowest validation loss (the same self-supervised loss); the validation EPE is recorded
+    to be read, not to choose. The checkpoint is :data:`SELF_SUPERVISED_RUN`.
+    """
+    training = training or settings()
+    train_loader = training_loader(stereo_split(training, "train"), training.batch_size)
+    val_loader = DataLoader(stereo_split(training, "val"), batch_size=training.batch_size)
+    config.seed_everything(training.seed)
+    model = build("CostVolumeStereo", **model_settings(training)["CostVolumeStereo"])
+    optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
+    epochs = training.self_supervised_epochs
+    total_steps = epochs * steps_per_epoch(training.n_train, training.batch_size)
+    ramp = torch.optim.lr_scheduler.LambdaLR(optimizer,
+                                             learning_rate_schedule(training, total_steps))
+    history = fit(model, train_loader, val_loader, SelfSupervisedStereoLoss(), optimizer, epochs,
+                  metrics={"epe": disparity_epe}, scheduler=ramp,
+                  clip_grad_norm=training.clip_grad_norm,
+                  early_stopping=EarlyStopping(patience=epochs + 1, monitor="val_loss"),
+                  checkpoint=SELF_SUPERVISED_RUN, progress=progress,
+                  run_config=asdict(training), **fit_options)
+    return model.eval(), history
+
+
 def train_all(training: StereoSettings | None = None,
               **fit_options) -> dict[str, torch.nn.Module]:
-    """Train (or reload) the notebook's three runs (:data:`RUNS`) in its order; the trained
-    models by name (``"DispNetS"``, ``"DispNetC"``, ``"CostVolumeStereo"``)."""
-    return {name: train_stereo_net(name, training, **fit_options)[0]
-            for name in MODELS}
+    """Train (or reload) the notebook's four runs (:data:`RUNS`) in its order; the trained
+    models by name (``"DispNetS"``, ``"DispNetC"``, ``"CostVolumeStereo"`` and
+    ``"CostVolumeStereo (self-supervised)"``)."""
+    models = {name: train_stereo_net(name, training, **fit_options)[0] for name in MODELS}
+    models["CostVolumeStereo (self-supervised)"] = train_self_supervised(training,
+                                                                         **fit_options)[0]
+    return models

@@ -18,5 +18,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "sceneflow": ["refinement_loss"],
     "self_supervised": ["warp_by_disparity", "box_ssim_map", "appearance_loss",
                         "disparity_smoothness", "left_right_consistency",
-                        "stereo_self_supervised_loss"],
+                        "stereo_self_supervised_loss", "SelfSupervisedStereoLoss"],
 })

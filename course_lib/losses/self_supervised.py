@@ -39,7 +39,7 @@ from course_lib.geometry import backward_warp
 from course_lib.losses.depth import masked_mean
 
 __all__ = ["warp_by_disparity", "box_ssim_map", "appearance_loss", "disparity_smoothness",
-           "left_right_consistency", "stereo_self_supervised_loss"]
+           "left_right_consistency", "stereo_self_supervised_loss", "SelfSupervisedStereoLoss"]
 
 _FLOW_SIGN = {"right_to_left": -1.0, "left_to_right": 1.0}  # the sign of the horizontal flow
 _SSIM_WINDOW = 3
@@ -257,3 +257,53 @@ def stereo_self_supervised_loss(disp_left: torch.Tensor, disp_right: torch.Tenso
     total = appearance + smoothness * smooth + consistency * agreement
     return {"loss": total, "appearance": appearance, "smoothness": smooth,
             "consistency": agreement}
+
+
+class SelfSupervisedStereoLoss:
+    """A stereo net's training loss without labels, for :func:`course_lib.train.fit`.
+
+    The net gives the left view's disparities from ``(left, right)`` (``model.multiscale``:
+    the ``[refined, coarse]`` maps of a cost-volume net). The right view's come from the same
+    net run on the mirrored pair ``(flip(right), flip(left))``, flipped back: mirrored, the
+    right view becomes a left view whose match lies ``d`` pixels to its left, the course's
+    convention, so one net serves both views (MonoDepth's net outputs the two maps instead).
+    The loss is :func:`stereo_self_supervised_loss` of each output, weighted by ``weights``,
+    at full resolution. The batch's labels (``disparity``, ``valid``) are never read: they may
+    only score the net afterwards.
+
+    ``consistency=None`` (the default) weighs the left-right term by ``1 / W`` for images
+    ``W`` pixels wide, the paper's balance (see the module's note on units). With a weight of 1
+    per pixel the term is ``W`` times stronger, and two maps agree best when both are constant:
+    a net that outputs one disparity everywhere satisfies it at no appearance cost it can see.
+    """
+
+    def __init__(self, weights: tuple[float, ...] = (1.0, 0.5), *, alpha: float = 0.85,
+                 smoothness: float = 0.1, consistency: float | None = None):
+        self.weights, self.alpha = tuple(weights), alpha
+        self.smoothness, self.consistency = smoothness, consistency
+
+    @staticmethod
+    def disparities(model, left: torch.Tensor, right: torch.Tensor):
+        """``(lefts, rights)``: the net's disparity maps of the left view, and of the right view
+        from the mirrored pair (each a list, one map per output of ``model.multiscale``)."""
+        lefts = model.multiscale(left, right)
+        rights = [d.flip(-1) for d in model.multiscale(right.flip(-1), left.flip(-1))]
+        return lefts, rights
+
+    def __call__(self, model, batch: dict) -> dict[str, torch.Tensor]:
+        left, right = batch["left"], batch["right"]
+        lefts, rights = self.disparities(model, left, right)
+        if len(lefts) != len(self.weights):
+            raise ValueError(f"the net gives {len(lefts)} disparity maps but the loss has "
+                             f"{len(self.weights)} weights")
+        consistency = 1.0 / left.shape[-1] if self.consistency is None else self.consistency
+        parts = [stereo_self_supervised_loss(disp_left, disp_right, left, right, self.alpha,
+                                             self.smoothness, consistency)
+                 for disp_left, disp_right in zip(lefts, rights)]
+        total = sum(weight * part["loss"] for weight, part in zip(self.weights, parts))
+        return {"loss": total, **{key: parts[0][key].detach()
+                                  for key in ("appearance", "smoothness", "consistency")}}
+
+    def describe(self) -> dict:
+        return {"call": type(self).__call__, "weights": self.weights, "alpha": self.alpha,
+                "smoothness": self.smoothness, "consistency": self.consistency}
