@@ -5,8 +5,9 @@ busy machine).
 
 1. The held-out StereoScenes tables of the notebook (100 pairs, scene seed 3), clean and seen by
    the hard cameras (``experiments.stereo.HARD_CAMERA``, the same scenes), with the notebook's
-   classical methods (``course_lib.classical.classical_stereo_methods``), OpenCV's StereoBM and the three
-   nets, and the notebook's ranking claims checked on them (printed as held / not held).
+   classical methods (``course_lib.classical.classical_stereo_methods``), OpenCV's StereoBM and the four
+   nets (the last trained without labels), and the notebook's ranking claims checked on them
+   (printed as held / not held).
 2. The Middlebury "Motorcycle" pair at full resolution (741 x 500, disparity 0-64 px searched):
    the same scores, the nets run on the pair shrunk by 2 (their answer doubled,
    ``course_lib.metrics.at_lower_resolution``), as in the notebook.
@@ -16,7 +17,7 @@ busy machine).
 The nets are the notebook's runs, trained through ``experiments.stereo.train_all`` with the
 active preset's configuration: ``--seed 0`` (the default) reloads the notebook's checkpoints
 from the cache under ``COURSE_DATA`` (training them if they are missing), ``--seed 1`` trains the
-same three runs again from other initial weights and batch order (about 12 CPU minutes in the
+same four runs again from other initial weights and batch order (about 20 CPU minutes in the
 class preset) and caches them too.
 """
 
@@ -36,6 +37,7 @@ from course_lib.metrics import at_lower_resolution, dense_method, evaluate_stere
 from course_lib.tables import format_table
 
 REAL_RANGE = 64  # px searched on the motorcycle (its disparities reach 60 px)
+LABEL_FREE = "CostVolumeStereo (self-supervised)"  # train_all's name of the net trained without labels
 
 
 def best_seconds(method, sample, repeats: int = 3) -> float:
@@ -62,6 +64,14 @@ def ranking_claims(clean: dict, hard: dict) -> dict[str, bool]:
         "both: CostVolumeStereo beats both DispNets (dense EPE)": all(
             table[net]["epe_dense"] < table[other]["epe_dense"]
             for table in (clean, hard) for other in ("DispNetS", "DispNetC")),
+        "hard: CostVolumeStereo without labels beats census and SGBM (dense EPE)": all(
+            hard[LABEL_FREE]["epe_dense"] < hard[other]["epe_dense"]
+            for other in ("BM census", "SGBM")),
+        "both: CostVolumeStereo without labels beats DispNetC with labels (dense EPE)": all(
+            table[LABEL_FREE]["epe_dense"] < table["DispNetC"]["epe_dense"]
+            for table in (clean, hard)),
+        "both: with labels beats without (dense EPE)": all(
+            table[net]["epe_dense"] < table[LABEL_FREE]["epe_dense"] for table in (clean, hard)),
     }
 
 
