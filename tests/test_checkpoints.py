@@ -155,6 +155,7 @@ def test_a_checkpoint_that_does_not_fit_names_the_file_and_how_to_retrain(data_r
 def test_ctrl_c_during_a_save_is_a_clean_interrupt_after_a_whole_file(tmp_path, monkeypatch):
     path = tmp_path / "run.pt"
     real_save = torch.save
+    handler_before = signal.getsignal(signal.SIGINT)  # SIG_IGN where CI starts pytest in the background
 
     def interrupted_save(state, file):
         os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C arrives while the file is being written
@@ -166,4 +167,4 @@ def test_ctrl_c_during_a_save_is_a_clean_interrupt_after_a_whole_file(tmp_path, 
     monkeypatch.undo()
     assert torch.equal(load_checkpoint(path)["model"]["w"], torch.ones(3))
     assert [p.name for p in tmp_path.iterdir()] == ["run.pt"], "temp file left behind"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is handler_before  # the caller's handler is back
