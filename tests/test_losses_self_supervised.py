@@ -269,6 +269,8 @@ def test_the_label_free_loss_is_the_weighted_stereo_loss_with_the_papers_balance
     assert values["loss"].item() == pytest.approx(
         (parts[0]["loss"] + 0.5 * parts[1]["loss"]).item(), rel=1e-6)
     assert values["consistency"].item() == pytest.approx(parts[0]["consistency"].item())
+    default = stereo_self_supervised_loss(10 * left[:, 0], 10 * right[:, 0], left, right)
+    assert default["loss"].item() == pytest.approx(parts[0]["loss"].item(), rel=1e-6)
     fixed = SelfSupervisedStereoLoss(consistency=1.0)(ChannelAsDisparity(), batch)
     assert fixed["loss"].item() > values["loss"].item()  # W times the paper's weight
 

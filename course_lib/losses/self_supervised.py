@@ -18,8 +18,9 @@ the cameras have ``d > 0`` (``d = 0`` at infinity). A negative disparity is comp
 
 Three differences from the paper, each on purpose:
 
-* Disparity is in pixels, MonoDepth's is a fraction of the image width, so our consistency term
-  is ``W`` times the paper's: ``consistency = 1 / W`` reproduces the paper's balance.
+* Disparity is in pixels, MonoDepth's is a fraction of the image width, so a consistency weight
+  of 1 would be ``W`` times the paper's: the default, ``consistency = 1 / W``, reproduces the
+  paper's balance.
 * Pixels whose match falls outside the other image have no reconstruction and are left out of
   the appearance and consistency terms (the ``in_frame`` mask of
   :func:`course_lib.geometry.backward_warp`).
@@ -222,7 +223,7 @@ def left_right_consistency(disparity_left: torch.Tensor, disparity_right: torch.
 def stereo_self_supervised_loss(disp_left: torch.Tensor, disp_right: torch.Tensor,
                                 left: torch.Tensor, right: torch.Tensor, alpha: float = 0.85,
                                 smoothness: float = 0.1,
-                                consistency: float = 1.0) -> dict[str, torch.Tensor]:
+                                consistency: float | None = None) -> dict[str, torch.Tensor]:
     """MonoDepth's training loss of one scale, both views (the module's equation for ``C``).
 
     .. math:: L = (C_{ap}^l + C_{ap}^r) + \\lambda_{ds}(C_{ds}^l + C_{ds}^r)
@@ -238,7 +239,8 @@ def stereo_self_supervised_loss(disp_left: torch.Tensor, disp_right: torch.Tenso
         left, right: ``(B, 3, H, W)`` in [0, 1], a rectified pair.
         alpha: the SSIM weight of :func:`appearance_loss`.
         smoothness, consistency: ``lambda_ds`` and ``lambda_lr`` (pixels; see the module's note
-            on the paper's units).
+            on the paper's units); ``consistency=None`` is ``1 / W`` for images ``W`` pixels
+            wide, the paper's balance.
 
     Returns:
         ``{"loss": L, "appearance": ..., "smoothness": ..., "consistency": ...}``, the parts
@@ -252,6 +254,8 @@ def stereo_self_supervised_loss(disp_left: torch.Tensor, disp_right: torch.Tenso
     appearance = (appearance_loss(left, left_hat, left_in_frame, alpha)
                   + appearance_loss(right, right_hat, right_in_frame, alpha))
     smooth = disparity_smoothness(disp_left, left) + disparity_smoothness(disp_right, right)
+    if consistency is None:
+        consistency = 1.0 / left.shape[-1]
     agreement = (left_right_consistency(disp_left, disp_right, "left")
                  + left_right_consistency(disp_left, disp_right, "right"))
     total = appearance + smoothness * smooth + consistency * agreement
@@ -271,10 +275,11 @@ class SelfSupervisedStereoLoss:
     at full resolution. The batch's labels (``disparity``, ``valid``) are never read: they may
     only score the net afterwards.
 
-    ``consistency=None`` (the default) weighs the left-right term by ``1 / W`` for images
-    ``W`` pixels wide, the paper's balance (see the module's note on units). With a weight of 1
-    per pixel the term is ``W`` times stronger, and two maps agree best when both are constant:
-    a net that outputs one disparity everywhere satisfies it at no appearance cost it can see.
+    ``consistency=None`` (the default, as for :func:`stereo_self_supervised_loss`) weighs the
+    left-right term by ``1 / W`` for images ``W`` pixels wide, the paper's balance (see the
+    module's note on units). With a weight of 1 per pixel the term is ``W`` times stronger, and
+    two maps agree best when both are constant: a net that outputs one disparity everywhere
+    satisfies it at no appearance cost it can see.
     """
 
     def __init__(self, weights: tuple[float, ...] = (1.0, 0.5), *, alpha: float = 0.85,
@@ -296,9 +301,8 @@ class SelfSupervisedStereoLoss:
         if len(lefts) != len(self.weights):
             raise ValueError(f"the net gives {len(lefts)} disparity maps but the loss has "
                              f"{len(self.weights)} weights")
-        consistency = 1.0 / left.shape[-1] if self.consistency is None else self.consistency
         parts = [stereo_self_supervised_loss(disp_left, disp_right, left, right, self.alpha,
-                                             self.smoothness, consistency)
+                                             self.smoothness, self.consistency)
                  for disp_left, disp_right in zip(lefts, rights)]
         total = sum(weight * part["loss"] for weight, part in zip(self.weights, parts))
         return {"loss": total, **{key: parts[0][key].detach()
