@@ -18,7 +18,7 @@ NOTEBOOKS = LIBRARY.parent / "notebooks"
 GROUPS = {
     # conventions and plumbing: files, settings, hashing, text tables
     "base": {"_lazy", "conventions", "config", "io", "image_headers", "geometry", "fingerprint",
-             "distributed", "checkpoints", "checks", "tables"},
+             "distributed", "checkpoints", "checks", "tables", "environment"},
     "synthetic": {"synthetic"},         # procedural scenes with exact ground truth
     "data": {"datasets", "transforms"},  # samples, and what augments them
     "methods": {"models", "losses", "metrics", "classical", "detection", "planning", "speed"},

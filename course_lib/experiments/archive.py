@@ -15,7 +15,6 @@ import hashlib
 import importlib.metadata
 import io
 import json
-import os
 import shutil
 import sys
 import tarfile
@@ -23,6 +22,7 @@ import tempfile
 from pathlib import Path
 
 from course_lib.checkpoints import check_writable, checkpoint_folder, load_checkpoint
+from course_lib.environment import environment_set
 from course_lib.experiments import experiment
 from course_lib.experiments.archive_members import (CHUNK, DAMAGED, ENTRY_NAME, MANIFEST,
                                                     ImportRefused, notebook_of,
@@ -88,17 +88,8 @@ def _expected_keys(notebook: str, preset: str, staged: Path) -> set[str]:
     """The file names that the installed course_lib computes for ``notebook`` in ``preset``,
     with the staged checkpoints as the cache (a stacked run's key depends on the weights of the
     run below it)."""
-    saved = {name: os.environ.get(name) for name in ("COURSE_DATA", "COURSE_PRESET")}
-    os.environ["COURSE_DATA"], os.environ["COURSE_PRESET"] = str(staged), preset
-    try:
-        with dry_run() as plan:
-            experiment(notebook).train_all(progress=False)
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
+    with environment_set(COURSE_DATA=str(staged), COURSE_PRESET=preset), dry_run() as plan:
+        experiment(notebook).train_all(progress=False)
     return {run["path"].name for run in plan}
 
 

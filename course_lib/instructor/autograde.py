@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from course_lib.environment import environment_set
 from course_lib.instructor.generate import SOURCES
 from course_lib.instructor.notebooks import (NotebookSourceError, as_source, cell_text, grade_id,
                                              is_solution, is_test, read_notebook, setup_cell)
@@ -87,20 +88,6 @@ def grading_cells(source: dict, submission: dict) -> list[dict]:
     return cells
 
 
-@contextlib.contextmanager
-def _environment(**values):
-    saved = {key: os.environ.get(key) for key in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-
-
 def run_in_kernel(cells: list[dict], *, workdir=None, preset: str = "tiny", timeout: int = 120,
                   setup_timeout: int = 600) -> list[CellResult]:
     """Run ``cells`` in a fresh ``python3`` kernel (``COURSE_PRESET=preset``), errors recorded
@@ -123,11 +110,10 @@ def run_in_kernel(cells: list[dict], *, workdir=None, preset: str = "tiny", time
                             else timeout,
                             resources={"metadata": {"path": str(workdir or Path.cwd())}})
     stopped = None
-    with _environment(COURSE_PRESET=preset):
-        try:
-            client.execute()
-        except (CellTimeoutError, DeadKernelError) as error:  # later cells did not run
-            stopped = f"{type(error).__name__}: {error}"
+    try:
+        client.execute(env=dict(os.environ, COURSE_PRESET=preset))
+    except (CellTimeoutError, DeadKernelError) as error:  # later cells did not run
+        stopped = f"{type(error).__name__}: {error}"
     results = []
     for cell in notebook.cells:
         text = "".join(output.get("text", "") for output in cell.get("outputs", [])
@@ -145,7 +131,7 @@ def run_in_process(cells: list[dict], *, preset: str = "tiny") -> list[CellResul
     nothing isolates it, and nothing stops a cell that hangs)."""
     namespace = {"__name__": "__main__"}
     results = []
-    with _environment(COURSE_PRESET=preset):
+    with environment_set(COURSE_PRESET=preset):
         for index, cell in enumerate(cells):
             printed = io.StringIO()
             error = None
