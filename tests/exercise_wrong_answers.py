@@ -1,7 +1,9 @@
 """Plausible wrong answers to every exercise: each defines ``answer`` and must fail its check.
 
 They are the mistakes students make (an off-by-one, a transposed axis, a wrong sign, the
-border or the holes forgotten), so a check that accepts one of them is too weak to grade.
+border or the holes forgotten), so a check that accepts one of them is too weak to grade. Where
+the notebook imports the library's function, a mistake is written as that function called the
+wrong way (``horn_schunck_step`` with ``sqrt(alpha)``), so it states only what is wrong.
 """
 
 WRONG_ANSWERS = {
@@ -46,22 +48,10 @@ def answer(flow, flow0, ix, iy, it, alpha):
     return np.stack([u_bar - ix * scale, v_bar - iy * scale])""",
         "alpha instead of alpha squared": """
 def answer(flow, flow0, ix, iy, it, alpha):
-    padded = np.pad(flow, ((0, 0), (1, 1), (1, 1)), mode="edge")
-    h, w = flow.shape[1:]
-    n = lambda dy, dx: padded[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-    u_bar, v_bar = (n(-1, 0) + n(1, 0) + n(0, -1) + n(0, 1)) / 6 + (
-        n(-1, -1) + n(-1, 1) + n(1, -1) + n(1, 1)) / 12
-    scale = (ix * (u_bar - flow0[0]) + iy * (v_bar - flow0[1]) + it) / (alpha + ix ** 2 + iy ** 2)
-    return np.stack([u_bar - ix * scale, v_bar - iy * scale])""",
+    return horn_schunck_step(flow, flow0, ix, iy, it, alpha ** 0.5)  # alpha where alpha^2 belongs""",
         "linearised around zero instead of flow0": """
 def answer(flow, flow0, ix, iy, it, alpha):
-    padded = np.pad(flow, ((0, 0), (1, 1), (1, 1)), mode="edge")
-    h, w = flow.shape[1:]
-    n = lambda dy, dx: padded[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-    u_bar, v_bar = (n(-1, 0) + n(1, 0) + n(0, -1) + n(0, 1)) / 6 + (
-        n(-1, -1) + n(-1, 1) + n(1, -1) + n(1, 1)) / 12
-    scale = (ix * u_bar + iy * v_bar + it) / (alpha ** 2 + ix ** 2 + iy ** 2)
-    return np.stack([u_bar - ix * scale, v_bar - iy * scale])""",
+    return horn_schunck_step(flow, np.zeros_like(flow0), ix, iy, it, alpha)""",
     },
     "Lucas-Kanade window": {
         "the sign of I_t forgotten": """
@@ -87,10 +77,7 @@ def answer(pred, target, valid):
     "correlation": {
         "the sum over the channels instead of the mean": """
 def answer(f1, f2, max_displacement, stride):
-    d, (h, w) = max_displacement, f1.shape[-2:]
-    p = F.pad(f2, (d, d, d, d))
-    s = range(-d, d + 1, stride)
-    return torch.stack([(f1 * p[:, :, d + y:d + y + h, d + x:d + x + w]).sum(1) for y in s for x in s], 1)""",
+    return f1.shape[1] * correlation(f1, f2, max_displacement, stride)""",
         "frame 2 shifted the other way": """
 def answer(f1, f2, max_displacement, stride):
     d, (h, w) = max_displacement, f1.shape[-2:]
@@ -158,15 +145,8 @@ def answer(pred, target, valid, beta):
     "SAD cost volume": {
         "zero cost outside the image instead of inf": """
 def answer(grey_left, grey_right, max_disparity, block_size):
-    h, w = grey_left.shape
-    r = block_size // 2
-    volume = np.zeros((max_disparity + 1, h, w), dtype=np.float32)
-    for d in range(max_disparity + 1):
-        for y in range(r, h - r):
-            for x in range(r + d, w - r):
-                volume[d, y, x] = np.abs(grey_left[y - r:y + r + 1, x - r:x + r + 1]
-                                         - grey_right[y - r:y + r + 1, x - d - r:x - d + r + 1]).sum()
-    return volume""",
+    volume = stereo_cost_volume(grey_left, grey_right, max_disparity, block_size=block_size)
+    return np.where(np.isinf(volume), 0, volume)""",
         "the match searched at x + d": """
 def answer(grey_left, grey_right, max_disparity, block_size):
     h, w = grey_left.shape
@@ -395,11 +375,7 @@ def answer(boxes, scores, threshold):
     return torch.tensor(sorted(keep, key=lambda i: -float(scores[i])), dtype=torch.int64)""",
         "the kept indices returned in index order": """
 def answer(boxes, scores, threshold):
-    keep = []
-    for i in sorted(range(len(scores)), key=lambda i: (-float(scores[i]), i)):
-        if all(box_iou(boxes[i:i + 1], boxes[j:j + 1]).item() <= threshold for j in keep):
-            keep.append(i)
-    return torch.tensor(sorted(keep), dtype=torch.int64)""",
+    return nms(boxes, scores, threshold).sort().values""",
         "ties broken by the higher index": """
 def answer(boxes, scores, threshold):
     keep = []
