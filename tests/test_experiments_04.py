@@ -1,7 +1,7 @@
 """Notebook 04's runs from the command line: ``train_all`` fills the cache the notebook reads.
 
 The notebook's configuration is shrunk (``settings`` patched to a few rooms of 32 x 32 and
-one epoch per run) so that its sixteen runs train in seconds; everything else is the notebook's.
+one epoch per run) so that its 29 runs train in seconds; everything else is the notebook's.
 """
 
 import dataclasses
@@ -80,6 +80,7 @@ def test_planning_lists_every_run_in_order_and_trains_nothing(shrunk):
         depth.train_all(progress=False)
     assert [run["name"] for run in plan] == list(depth.RUNS)
     assert not any(run["cached"] for run in plan) and not list(shrunk.glob("*.pt"))
+    assert not (shrunk.parent / "pretrained").exists()  # no encoder file from an untrained run
 
 
 def test_another_seed_is_another_cache_entry(shrunk):

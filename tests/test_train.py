@@ -9,8 +9,9 @@ from torch.utils.data import DataLoader, TensorDataset
 
 from course_lib import config
 from course_lib.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
-from course_lib.train import EarlyStopping, TrainingDiverged, evaluate, fit, warmup_cosine
-from course_lib.viz.training import plot_history
+from course_lib.train import (EarlyStopping, History, TrainingDiverged, evaluate, fit,
+                              warmup_cosine)
+from course_lib.viz.training import plot_histories, plot_history
 
 
 def regression_loaders(seed=0, n=64, shuffle=True):
@@ -212,6 +213,19 @@ def test_plot_history_draws_every_curve():
     loss_axis, mae_axis = figure.axes
     assert len(loss_axis.lines) == 3 and len(mae_axis.lines) == 2  # curves + best-epoch line
     assert list(loss_axis.lines[1].get_ydata()) == history["val_loss"]
+
+
+def test_plot_histories_draws_each_run_and_marks_its_best_epoch():
+    matplotlib.use("Agg")
+    runs = {}
+    for label, columns, best in (("a", [3.0, 1.0, 2.0], 2), ("b", [4.0, 3.5, 3.0], 3)):
+        runs[label] = History(columns={"epoch": [1.0, 2.0, 3.0], "val_loss": columns},
+                              best_epoch=best)
+    axis = plot_histories(runs)
+    curve_a, dot_a, curve_b, dot_b = axis.lines
+    assert list(curve_a.get_ydata()) == [3.0, 1.0, 2.0] and list(curve_b.get_ydata()) == [4.0, 3.5, 3.0]
+    assert (list(dot_a.get_xydata()[0]), list(dot_b.get_xydata()[0])) == ([2.0, 1.0], [3.0, 3.0])
+    assert [text.get_text() for text in axis.get_legend().get_texts()] == ["a", "b"]
 
 
 def test_without_validation_the_model_keeps_its_last_weights():

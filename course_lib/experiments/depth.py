@@ -6,8 +6,10 @@ the command line trains are the very cache entries the notebook reloads: :func:`
 active preset's :class:`DepthSettings`) and :func:`depth_data` (its sets); one (model, loss)
 run is :func:`train_depth_model` (Adam, cosine decay, :func:`course_lib.train.fit`), the
 paper's comparison :func:`compare_models` (tested in a
-:class:`course_lib.metrics.DepthComparison`), and :func:`train_all` trains every run of the
-notebook (:data:`RUNS`) in its order. The class preset reloads finished runs from the cache.
+:class:`course_lib.metrics.DepthComparison`), the transfer-learning study :func:`transfer_study`
+(encoders pretrained by :mod:`course_lib.experiments.pretraining`), and :func:`train_all` trains
+every run of the notebook (:data:`RUNS`) in its order. The class preset reloads finished runs
+from the cache.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import dataclasses
 import functools
 import time
 from dataclasses import dataclass
+
+from pathlib import Path
 
 from torch import nn
 from torch.utils.data import Dataset, Subset
@@ -26,14 +30,16 @@ from course_lib.datasets import (DEPTH_SAMPLE_KEYS, DepthSets, KeptSamples, capp
 from course_lib.losses import (CODE_BETA, PIXEL_LOSSES, dense_depth_loss,
                                scale_invariant_log_loss, smooth_l1_per_image)
 from course_lib.metrics import DepthComparison, depth_metrics, predict_depth
-from course_lib.models import build, predictions
+from course_lib.experiments import pretraining
+from course_lib.models import FrozenEncoder, build, predictions
 from course_lib.train import History, fit_adam_cosine
 
 __all__ = ["PAPER_MODELS", "MODEL_NAMES", "PAPER_LOSSES", "LOSSES", "MODEL_SETTINGS", "RUNS",
            "DepthSettings", "settings", "depth_data", "build_model", "make_loss_fn", "run_name",
            "train_depth_model", "train_on_subset", "paper_runs", "train_comparison",
            "compare_models", "train_without_augmentation", "train_with_random_head",
-           "train_all"]
+           "TRANSFER_WAYS", "TRANSFER_SEEDS", "seeded", "pretrain_encoder", "train_transfer",
+           "transfer_keys", "transfer_run_name", "transfer_study", "train_all"]
 
 PAPER_MODELS = ("ResNet-FC", "UNet", "FPN", "Multi-scale")
 MODEL_NAMES = PAPER_MODELS + ("DenseDepth",)
@@ -105,9 +111,15 @@ def depth_data(chosen: DepthSettings) -> DepthSets:
                       seed=chosen.seed)
 
 
-def build_model(name: str, chosen: DepthSettings) -> nn.Module:
-    """The model ``name`` of :data:`MODEL_NAMES` at ``chosen``'s size and width."""
-    return build(name, **MODEL_SETTINGS[name](chosen.size, chosen.width))
+def build_model(name: str, chosen: DepthSettings, encoder: nn.Module | None = None) -> nn.Module:
+    """The model ``name`` of :data:`MODEL_NAMES` at ``chosen``'s size and width; ``encoder``
+    (a pretrained one) replaces the fresh encoder of a model that takes one."""
+    model_settings = MODEL_SETTINGS[name](chosen.size, chosen.width)
+    if encoder is not None:
+        if "encoder" not in model_settings:
+            raise ValueError(f"{name} builds its own encoder; it takes no pretrained one")
+        model_settings["encoder"] = encoder
+    return build(name, **model_settings)
 
 
 def make_loss_fn(loss: str, beta: float = CODE_BETA):
@@ -131,16 +143,18 @@ def run_name(name: str, loss: str, tag: str = "") -> str:
 
 
 def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset,
-                      chosen: DepthSettings, *, tag: str = "", freeze=None, **fit_options):
+                      chosen: DepthSettings, *, tag: str = "", freeze=None,
+                      encoder: nn.Module | None = None, **fit_options):
     """Train model ``name`` with ``loss`` (:func:`course_lib.train.fit_adam_cosine`: Adam, a
     cosine decay to 0) and return ``(model, history)``.
 
-    ``freeze``: names of top-level parts to leave untrained (the frozen-head pitfall); ``tag``
-    tells runs apart in the cache; ``fit_options`` (``progress``, ``use_cache``) go to ``fit``.
+    ``freeze``: names of top-level parts to leave untrained (the frozen-head pitfall);
+    ``encoder``: a pretrained encoder for the model (:func:`build_model`); ``tag`` tells runs
+    apart in the cache; ``fit_options`` (``progress``, ``use_cache``) go to ``fit``.
     A :class:`KeptSamples` training set restarts its augmentation, so a run sees the same
     augmented samples whatever was trained before it."""
     config.seed_everything(chosen.seed)
-    model = build_model(name, chosen)
+    model = build_model(name, chosen, encoder)
     for part in freeze or ():
         getattr(model, part).requires_grad_(False)
     if isinstance(train_set, KeptSamples):
@@ -154,9 +168,18 @@ def train_depth_model(name: str, loss: str, train_set: Dataset, val_set: Dataset
     return model, history
 
 
-def train_on_subset(data: DepthSets, chosen: DepthSettings, **fit_options):
+def seeded(tag: str, seed: int) -> str:
+    """A run's tag at ``seed``: the tag itself at the notebook's seed 0, else ``<tag>_seed<N>``
+    (runs at two seeds are two cache entries and two names)."""
+    return f"{tag}_seed{seed}" if seed else tag
+
+
+def train_on_subset(data: DepthSets, chosen: DepthSettings, *, encoder: nn.Module | None = None,
+                    tag: str | None = None, **fit_options):
     """The UNet with L1 on the first ``chosen.n_small`` training rooms (all, with a warning,
-    where there are fewer) for ``chosen.small_epochs`` epochs: the overfitting experiment."""
+    where there are fewer) for ``chosen.small_epochs`` epochs: the overfitting experiment, and
+    the "from scratch" row of the transfer study. ``encoder``: a pretrained encoder (default
+    a fresh one); ``tag`` default ``seeded("small_subset", chosen.seed)``."""
     n_small = capped_count(chosen.n_small, len(data.train_raw),
                            f"{data.source} small subset of the training rooms")
     small = KeptSamples(Subset(data.train_raw, range(n_small)), DEPTH_SAMPLE_KEYS,
@@ -164,7 +187,8 @@ def train_on_subset(data: DepthSets, chosen: DepthSettings, **fit_options):
     small_settings = dataclasses.replace(chosen, epochs=chosen.small_epochs,
                                          data_key=f"{chosen.data_key}-first-{chosen.n_small}")
     return train_depth_model("UNet", "L1", small, data.val_set, small_settings,
-                             tag="small_subset", **fit_options)
+                             tag=tag or seeded("small_subset", chosen.seed), encoder=encoder,
+                             **fit_options)
 
 
 def paper_runs(models=PAPER_MODELS, losses=PAPER_LOSSES, dense_depth: bool = True):
@@ -213,11 +237,107 @@ def train_with_random_head(data: DepthSets, chosen: DepthSettings, **fit_options
                              tag="random_head", freeze=("head",), **fit_options)
 
 
+TRANSFER_WAYS = ("frozen", "fine-tuned")
+"""How a pretrained encoder is reused: fixed (:class:`course_lib.models.FrozenEncoder`), or as
+the starting point of the encoder's training."""
+TRANSFER_SEEDS = (0, 1)
+
+
+def pretrain_encoder(source: str, chosen: DepthSettings,
+                     **fit_options) -> tuple[Path | None, History]:
+    """Pretrain a ResNet-18 of ``chosen.width`` on ``source`` (one of
+    :data:`course_lib.experiments.pretraining.SOURCES`; Adam with a cosine decay, seed
+    ``chosen.seed``), save it (:func:`~course_lib.experiments.pretraining.save_encoder`) and
+    return ``(path of the encoder file, history)``. ``"rooms"`` trains a whole UNet for depth
+    (L1) and keeps its encoder; ``"shapes"`` trains the ResNet's own classifier. Inside
+    :func:`course_lib.train.dry_run` nothing is trained or saved and the path is ``None``."""
+    task = pretraining.pretrain_settings(source, chosen.size, chosen.width, chosen.seed)
+    train_set, val_set = pretraining.pretraining_sets(task)
+    config.seed_everything(chosen.seed)
+    if source == "rooms":
+        model = build_model("UNet", chosen)
+        encoder, loss_fn, metrics = model.encoder, make_loss_fn("L1"), None
+    else:
+        model = encoder = build("ResNet-18", width=chosen.width)
+        loss_fn = pretraining.classification_loss
+        metrics = {"accuracy": pretraining.classification_accuracy}
+    history = fit_adam_cosine(model, train_set, val_set, loss_fn, epochs=task.epochs,
+                              batch_size=task.batch_size, lr=task.lr, seed=chosen.seed,
+                              metrics=metrics,
+                              checkpoint=transfer_run_name(chosen.seed, "pretraining", source),
+                              run_config={"task": dataclasses.asdict(task)}, **fit_options)
+    trained = history.epochs_run > 0
+    return (pretraining.save_encoder(encoder.cpu(), source) if trained else None), history
+
+
+def train_transfer(data: DepthSets, chosen: DepthSettings, source: str, way: str,
+                   encoder_file: Path | None, **fit_options):
+    """The UNet with L1 on the small subset (:func:`train_on_subset`) whose encoder is loaded
+    from ``encoder_file`` (pretrained on ``source``) like ImageNet weights,
+    ``build("ResNet-18", width=w, weights=encoder_file)``, and reused ``way`` (one of
+    :data:`TRANSFER_WAYS`); ``(model, history)``. ``encoder_file=None`` (a dry run) plans the
+    run with a fresh encoder."""
+    if way not in TRANSFER_WAYS:
+        raise ValueError(f"unknown way {way!r} to reuse an encoder; expected one of "
+                         f"{TRANSFER_WAYS}")
+    encoder = build("ResNet-18", width=chosen.width, weights=encoder_file)
+    return train_on_subset(data, chosen,
+                           encoder=FrozenEncoder(encoder) if way == "frozen" else encoder,
+                           tag=seeded(f"{way}_{source}", chosen.seed), **fit_options)
+
+
+def transfer_keys(seeds=TRANSFER_SEEDS):
+    """The study's runs in training order, as ``(seed, way, source)``: at each seed the UNet
+    from scratch (``way="from scratch"``, ``source=None``), then for each source its
+    pretraining (``way="pretraining"``) and the UNet with that encoder each of
+    :data:`TRANSFER_WAYS`."""
+    for seed in seeds:
+        yield seed, "from scratch", None
+        for source in pretraining.SOURCES:
+            yield seed, "pretraining", source
+            for way in TRANSFER_WAYS:
+                yield seed, way, source
+
+
+def transfer_run_name(seed: int, way: str, source: str | None = None) -> str:
+    """The checkpoint name of the study's run ``(seed, way, source)`` (:func:`transfer_keys`);
+    the from-scratch run is the overfitting experiment's subset run."""
+    if way == "pretraining":
+        return f"depth_pretrain_{seeded(source, seed)}"
+    return run_name("UNet", "L1", seeded("small_subset" if way == "from scratch"
+                                         else f"{way}_{source}", seed))
+
+
+def transfer_study(chosen: DepthSettings, data: DepthSets | None = None, seeds=TRANSFER_SEEDS,
+                   trained: dict | None = None, **fit_options) -> dict[tuple, tuple]:
+    """Every run of the transfer study (:func:`transfer_keys`), trained or reloaded:
+    ``(seed, way, source) -> (model, history)``, and ``(path of the encoder file, history)``
+    for a pretraining. ``chosen``/``data``: the notebook's settings and sets (``data`` default
+    :func:`depth_data`); ``trained``: results already at hand, not asked for again."""
+    data = data or depth_data(chosen)
+    results = dict(trained or {})
+    for key in transfer_keys(seeds):
+        seed, way, source = key
+        at_seed = dataclasses.replace(chosen, seed=seed)
+        if key in results:
+            continue
+        if way == "from scratch":
+            results[key] = train_on_subset(data, at_seed, **fit_options)
+        elif way == "pretraining":
+            results[key] = pretrain_encoder(source, at_seed, **fit_options)
+        else:
+            results[key] = train_transfer(data, at_seed, source, way,
+                                          results[seed, "pretraining", source][0], **fit_options)
+    return {key: results[key] for key in transfer_keys(seeds)}
+
+
 RUNS = (run_name("UNet", "L1"), run_name("UNet", "L1", "small_subset"),
         *(run_name(name, loss) for name, loss in paper_runs() if (name, loss) != ("UNet", "L1")),
-        run_name("UNet", "L1", "no_augmentation"), run_name("UNet", "L1", "random_head"))
+        run_name("UNet", "L1", "no_augmentation"), run_name("UNet", "L1", "random_head"),
+        *(transfer_run_name(*key) for key in transfer_keys() if key[:2] != (0, "from scratch")))
 """Checkpoint names of the notebook's runs (class preset), in training order: the UNet trained
-in view, the UNet on the small subset, the rest of the comparison, the bias and head runs."""
+in view, the UNet on the small subset, the rest of the comparison, the bias and head runs, and
+the transfer study's pretraining and subset runs."""
 
 
 def train_all(chosen: DepthSettings | None = None, data: DepthSets | None = None,
@@ -225,7 +345,8 @@ def train_all(chosen: DepthSettings | None = None, data: DepthSets | None = None
     """Train (or reload) the notebook's runs in its order (``chosen``: default :func:`settings`);
     the trained models by run name. Section 4 trains the UNet with L1 in view, then on the
     small subset; :func:`train_comparison` reloads that UNet and trains the other pairs;
-    sections 5 and 6 train the UNet without augmentation and with a random head."""
+    sections 5 and 6 train the UNet without augmentation and with a random head; section 8 the
+    transfer study (:func:`transfer_study`), whose seed-0 from-scratch run is the subset run."""
     chosen = chosen or settings()
     data = data or depth_data(chosen)
     models = {run_name("UNet", "L1"): train_depth_model(
@@ -238,4 +359,11 @@ def train_all(chosen: DepthSettings | None = None, data: DepthSets | None = None
     for tag, train in (("no_augmentation", train_without_augmentation),
                        ("random_head", train_with_random_head)):
         models[run_name("UNet", "L1", tag)] = train(data, chosen, **fit_options)[0]
+    scratch = (models[run_name("UNet", "L1", "small_subset")], None)
+    study = transfer_study(chosen, data, trained={(0, "from scratch", None): scratch},
+                           **fit_options)
+    for (seed, way, source), (result, _) in study.items():
+        if way == "pretraining":  # the encoder, from its file (none in a dry run)
+            result = build("ResNet-18", width=chosen.width, weights=result)
+        models.setdefault(transfer_run_name(seed, way, source), result)
     return models

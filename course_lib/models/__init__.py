@@ -30,4 +30,5 @@ __getattr__, __dir__, __all__ = attach(__name__, {
                          "speed_regressor_loss", "predict_speeds"],
     "registry": ["MODELS", "build"],
     "inspection": ["predictions", "frozen_parts"],
+    "frozen": ["FrozenEncoder"],
 })

@@ -14,7 +14,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
              "plot_flow", "compare_flows"],
     "depth": ["show_depth_predictions", "plot_row_profiles", "shared_depth_limit"],
     "images": ["show_images", "show_feature_maps", "plot_confusion_matrix", "to_numpy_image"],
-    "training": ["plot_history"],
+    "training": ["plot_history", "plot_histories"],
     "planning": ["show_grid_search", "show_occupancy", "show_path_on_image", "show_roadmap",
                  "show_tree", "plot_length_curves", "explore_weighted_astar"],
     "detection": ["draw_boxes", "plot_precision_recall", "show_detections", "explore_nms"],

@@ -1,10 +1,10 @@
-"""Training curves: loss and every validation metric over epochs."""
+"""Training curves: loss and every validation metric over epochs, of one run or several."""
 
 from __future__ import annotations
 
 import matplotlib.pyplot as plt
 
-__all__ = ["plot_history"]
+__all__ = ["plot_history", "plot_histories"]
 
 
 def plot_history(history, title: str | None = None, log_loss: bool = False):
@@ -36,3 +36,23 @@ def plot_history(history, title: str | None = None, log_loss: bool = False):
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def plot_histories(histories: dict, column: str = "val_loss", ax=None, title: str | None = None,
+                   log: bool = False):
+    """One column (default the validation loss) of several runs over their epochs, on one axis:
+    ``histories`` maps a label to a :class:`course_lib.train.History`; each run's best epoch
+    (the weights it keeps) is a dot. Returns the axis."""
+    if ax is None:
+        ax = plt.subplots(figsize=(5.5, 3.6))[1]
+    for label, history in histories.items():
+        line, = ax.plot(history["epoch"], history[column], label=label)
+        if history.best_epoch is not None:
+            ax.plot(history.best_epoch, history[column][history.best_epoch - 1], "o",
+                    color=line.get_color())
+    ax.set(xlabel="epoch", ylabel=column.replace("_", " "), title=title or column)
+    if log:
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax
