@@ -190,25 +190,11 @@ def train_stereo_net(name: str, training: StereoSettings | None = None, *, progr
     if name not in MODELS:
         raise ValueError(f"unknown stereo model {name!r}; expected one of {MODELS}")
     training = training or settings()
-    train_set, val_set = stereo_split(training, "train"), stereo_split(training, "val")
-    train_loader = training_loader(train_set, training.batch_size)
-    val_loader = DataLoader(val_set, batch_size=training.batch_size)
-    config.seed_everything(training.seed)
-    model = build(name, **model_settings(training)[name])
-    optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
-    total_steps = training.epochs * steps_per_epoch(training.n_train, training.batch_size)
-    ramp = torch.optim.lr_scheduler.LambdaLR(optimizer,
-                                             learning_rate_schedule(training, total_steps))
-    loss = (CascadeLoss() if name == "CostVolumeStereo"
-            else ScheduledDisparityLoss(ramp, total_steps))
-    history = fit(model, train_loader, val_loader, loss, optimizer, training.epochs,
-                  metrics={"epe": disparity_epe}, scheduler=ramp,
-                  clip_grad_norm=training.clip_grad_norm,
-                  early_stopping=EarlyStopping(patience=training.epochs + 1, monitor="val_epe"),
-                  checkpoint=name.lower(), progress=progress,
-                  run_config={**asdict(training), "schedule": LOSS_WEIGHT_SCHEDULE},
-                  **fit_options)
-    return model.eval(), history
+    return _fit_stereo(name, training, training.epochs, lambda ramp, total_steps: (
+        CascadeLoss() if name == "CostVolumeStereo" else ScheduledDisparityLoss(ramp, total_steps)),
+        monitor="val_epe", checkpoint=name.lower(),
+        run_config={**asdict(training), "schedule": LOSS_WEIGHT_SCHEDULE}, progress=progress,
+        **fit_options)
 
 
 def train_self_supervised(training: StereoSettings | None = None, *, progress: bool = True,
@@ -222,21 +208,32 @@ def train_self_supervised(training: StereoSettings | None = None, *, progress: b
     to be read, not to choose. The checkpoint is :data:`SELF_SUPERVISED_RUN`.
     """
     training = training or settings()
+    return _fit_stereo("CostVolumeStereo", training, training.self_supervised_epochs,
+                       lambda ramp, total_steps: SelfSupervisedStereoLoss(), monitor="val_loss",
+                       checkpoint=SELF_SUPERVISED_RUN, run_config=asdict(training),
+                       progress=progress, **fit_options)
+
+
+def _fit_stereo(name: str, training: StereoSettings, epochs: int, make_loss, *, monitor: str,
+                checkpoint: str, run_config: dict, progress: bool,
+                **fit_options) -> tuple[torch.nn.Module, History]:
+    """The recipe both trainings share: model ``name`` on the pairs of ``training``, Adam with
+    the warm-up schedule over ``epochs``, clipping, the validation EPE recorded, the best epoch
+    by ``monitor``; ``make_loss(ramp, total_steps)`` builds the loss. Returns the model in eval
+    mode and its history."""
     train_loader = training_loader(stereo_split(training, "train"), training.batch_size)
     val_loader = DataLoader(stereo_split(training, "val"), batch_size=training.batch_size)
     config.seed_everything(training.seed)
-    model = build("CostVolumeStereo", **model_settings(training)["CostVolumeStereo"])
+    model = build(name, **model_settings(training)[name])
     optimizer = torch.optim.Adam(model.parameters(), lr=training.lr)
-    epochs = training.self_supervised_epochs
     total_steps = epochs * steps_per_epoch(training.n_train, training.batch_size)
     ramp = torch.optim.lr_scheduler.LambdaLR(optimizer,
                                              learning_rate_schedule(training, total_steps))
-    history = fit(model, train_loader, val_loader, SelfSupervisedStereoLoss(), optimizer, epochs,
+    history = fit(model, train_loader, val_loader, make_loss(ramp, total_steps), optimizer, epochs,
                   metrics={"epe": disparity_epe}, scheduler=ramp,
                   clip_grad_norm=training.clip_grad_norm,
-                  early_stopping=EarlyStopping(patience=epochs + 1, monitor="val_loss"),
-                  checkpoint=SELF_SUPERVISED_RUN, progress=progress,
-                  run_config=asdict(training), **fit_options)
+                  early_stopping=EarlyStopping(patience=epochs + 1, monitor=monitor),
+                  checkpoint=checkpoint, progress=progress, run_config=run_config, **fit_options)
     return model.eval(), history
 
 
