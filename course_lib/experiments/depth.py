@@ -18,7 +18,6 @@ import dataclasses
 import functools
 import time
 from dataclasses import dataclass
-
 from pathlib import Path
 
 from torch import nn
@@ -27,10 +26,10 @@ from torch.utils.data import Dataset, Subset
 from course_lib import config, transforms
 from course_lib.datasets import (DEPTH_SAMPLE_KEYS, DepthSets, KeptSamples, capped_count,
                                  depth_sets, nyu_depth_file)
+from course_lib.experiments import pretraining
 from course_lib.losses import (CODE_BETA, PIXEL_LOSSES, dense_depth_loss,
                                scale_invariant_log_loss, smooth_l1_per_image)
 from course_lib.metrics import DepthComparison, depth_metrics, predict_depth
-from course_lib.experiments import pretraining
 from course_lib.models import FrozenEncoder, build, predictions
 from course_lib.train import History, fit_adam_cosine
 
@@ -317,10 +316,10 @@ def transfer_study(chosen: DepthSettings, data: DepthSets | None = None, seeds=T
     data = data or depth_data(chosen)
     results = dict(trained or {})
     for key in transfer_keys(seeds):
-        seed, way, source = key
-        at_seed = dataclasses.replace(chosen, seed=seed)
         if key in results:
             continue
+        seed, way, source = key
+        at_seed = dataclasses.replace(chosen, seed=seed)
         if way == "from scratch":
             results[key] = train_on_subset(data, at_seed, **fit_options)
         elif way == "pretraining":
