@@ -85,6 +85,26 @@ def test_an_imagenet_file_in_torchvisions_layout_gives_a_frozen_unet(tmp_path):
         load_weights(resnet18(width=16), path)
 
 
+def test_the_notebooks_imagenet_call_trains_a_unet_on_torchvisions_file(course_data):
+    """Section 8's last cell: ``train_transfer`` with torchvision's file at width 64."""
+    generator = torch.Generator().manual_seed(2)
+    state = {key: (torch.randn(shape, generator=generator) * 0.05 if shape else torch.tensor(0))
+             for key, shape in expected_resnet_shapes((2, 2, 2, 2), False).items()}
+    state.update({key: torch.ones(value.shape) for key, value in state.items()
+                  if key.endswith("running_var")})
+    path = course_data / "resnet18-f37072fd.pth"
+    path.parent.mkdir(parents=True)
+    torch.save(state, path)
+    settings = depth.DepthSettings(size=(32, 32), n_train=8, n_val=2, n_test=2, n_small=4,
+                                   small_epochs=1, width=64, batch_size=4, data_key="small")
+    data = depth.depth_data(settings)
+    for way in depth.TRANSFER_WAYS:
+        model, history = depth.train_transfer(data, settings, "imagenet", way, path)
+        encoder = model.encoder.encoder if way == "frozen" else model.encoder
+        unchanged = all(torch.equal(encoder.state_dict()[key], state[key]) for key in state)
+        assert history.epochs_run == 1 and unchanged == (way == "frozen"), way
+
+
 def test_a_pretrained_encoder_goes_only_to_models_that_take_one():
     settings = dataclasses.replace(depth.settings(), width=4)
     encoder = resnet18(width=4)
