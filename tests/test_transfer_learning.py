@@ -122,6 +122,15 @@ def test_pretraining_rooms_are_none_of_the_depth_tasks_rooms():
         pretraining.pretrain_settings("imagenet", (32, 32), 4)
 
 
+def test_the_full_presets_pretraining_rooms_are_rendered_again_not_kept(monkeypatch):
+    """40,000 rooms at 120 x 160 would need about 15 GB kept in memory."""
+    monkeypatch.setenv("COURSE_PRESET", "full")
+    task = pretraining.pretrain_settings("rooms", (240, 320), 64)
+    train, val = pretraining.pretraining_sets(task)
+    assert (task.n_train, task.size) == (40000, (120, 160))
+    assert not train.keep and val.keep
+
+
 def test_the_shape_task_is_learnt_and_its_loss_is_cross_entropy():
     generator = torch.Generator().manual_seed(0)
     logits = torch.randn(6, 1000, generator=generator)

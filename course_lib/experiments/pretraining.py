@@ -76,13 +76,13 @@ def pretrain_settings(source: str, size: tuple[int, int], width: int,
 
 def pretraining_sets(chosen: PretrainSettings):
     """``(train_set, val_set)`` of the task: rooms with the depth task's augmentation (kept,
-    and stored in the class preset like every rendered training set), or shape pictures with
-    ImageNet normalisation."""
+    and stored in the class preset, like every rendered training set; the full preset's 40,000
+    are rendered again every epoch instead), or shape pictures with ImageNet normalisation."""
     if chosen.source == "rooms":
         train, val = (IndoorScenes(count, chosen.size, seed=seed)
                       for count, seed in zip((chosen.n_train, chosen.n_val), ROOM_SEEDS))
         return (KeptSamples(train, DEPTH_SAMPLE_KEYS, transforms.depth_paper_recipe(),
-                            seed=chosen.seed),
+                            seed=chosen.seed, keep=config.keeps_rendered_data()),
                 KeptSamples(val, DEPTH_SAMPLE_KEYS, transforms.Normalize(), seed=chosen.seed))
     return tuple(ShapesClassification(count, chosen.size, seed=seed,
                                       transform=transforms.Normalize())
