@@ -384,4 +384,27 @@ def answer(boxes, scores, threshold):
             keep.append(i)
     return torch.tensor(keep, dtype=torch.int64)""",
     },
+    "track velocity": {
+        "the last two centres only": """
+def answer(times, centres):
+    return (centres[-1] - centres[-2]) / (times[-1] - times[-2])""",
+        "the first and last centres only": """
+def answer(times, centres):
+    return (centres[-1] - centres[0]) / (times[-1] - times[0])""",
+        "the mean of the difference quotients": """
+def answer(times, centres):
+    return (np.diff(centres, axis=0) / np.diff(times)[:, None]).mean(axis=0)""",
+    },
+    "swept rectangles": {
+        "the horizon itself left out": """
+def answer(centre, velocity, half, horizon, step):
+    taus = np.arange(0.0, horizon, step)
+    moved = centre + velocity * taus[:, None]
+    return np.concatenate([moved - half, moved + half], axis=1)""",
+        "the half size taken as the full size": """
+def answer(centre, velocity, half, horizon, step):
+    taus = np.arange(0.0, horizon + 1e-9, step)
+    moved = centre + velocity * taus[:, None]
+    return np.concatenate([moved - half / 2, moved + half / 2], axis=1)""",
+    },
 }

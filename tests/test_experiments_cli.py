@@ -177,7 +177,7 @@ def test_each_notebook_lists_its_runs_and_two_processes_keep_their_cache_entries
 # ----------------------------------------------------------------- the full preset (issue 23)
 
 TRAINING_SIZE = {"01": "n_train", "03": "n_train", "04": "n_train", "05": "n_train",
-                 "06": "num_frames", "07": "n_train", "09": "n_train"}
+                 "06": "num_frames", "07": "n_train", "09": "n_train", "10": "n_train"}
 """The field of each notebook's settings that counts its training data."""
 
 

@@ -237,11 +237,11 @@ def test_the_build_refuses_to_replace_a_folder_that_is_not_a_site(course, tmp_pa
     assert (tmp_path / "notes.txt").read_text() == "keep me"
 
 
-def test_the_real_readme_lists_the_nine_notebooks_in_order():
+def test_the_real_readme_lists_the_ten_notebooks_in_order():
     title, header, rows = site.read_readme(REPOSITORY / "README.md")
     assert title == "Seeing motion and depth with CNNs"
     assert header[:2] == ["notebook", "what it teaches"] and len(header) == 4
     names = [row[0].strip("`") for row in rows]
-    assert len(rows) == 9 and all(len(row) == 4 for row in rows)
-    assert [name[:3] for name in names] == [f"{number:02d}_" for number in range(1, 10)]
+    assert len(rows) == 10 and all(len(row) == 4 for row in rows)
+    assert [name[:3] for name in names] == [f"{number:02d}_" for number in range(1, 11)]
     assert names == sorted(path.stem for path in (REPOSITORY / "notebooks").glob("*.ipynb"))

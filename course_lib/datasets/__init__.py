@@ -23,6 +23,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "drive_items": ["inverse_depth", "SpeedItems", "chained_flow", "DrivePairs"],
     "base": ["sample_index", "capped_count"],
     "detection_shapes": ["DetectionShapes", "detection_collate"],
+    "crossing": ["CrossingFrames", "car_boxes"],
     "formats": ["read_kitti_flow", "write_kitti_flow", "read_kitti_disparity",
                 "write_kitti_disparity", "read_kitti_obj_map", "write_kitti_obj_map",
                 "count_nyu_samples", "read_nyu_sample", "read_nyu_splits", "read_chairs_split",

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 from typing import Callable
 
-from course_lib.exercises import (cnn_basics, flow_equations, flownet, monocular_depth,
-                                  object_detection, path_planning, scene_flow, speed, stereo)
+from course_lib.exercises import (capstone, cnn_basics, flow_equations, flownet,
+                                  monocular_depth, object_detection, path_planning, scene_flow,
+                                  speed, stereo)
 from course_lib.exercises.core import HIDDEN_SEED, VISIBLE_SEED, Case, Exercise, ExerciseFailed
 
 __all__ = ["EXERCISES", "Case", "Exercise", "ExerciseFailed", "check", "grade", "VISIBLE_SEED",
@@ -24,7 +25,7 @@ __all__ = ["EXERCISES", "Case", "Exercise", "ExerciseFailed", "check", "grade", 
 EXERCISES: dict[str, Exercise] = {
     exercise.name: exercise
     for module in (cnn_basics, flow_equations, flownet, monocular_depth, stereo, speed,
-                   scene_flow, path_planning, object_detection)
+                   scene_flow, path_planning, object_detection, capstone)
     for exercise in module.EXERCISES}
 
 

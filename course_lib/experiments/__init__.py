@@ -22,6 +22,7 @@ NOTEBOOKS = {
     "07": ("07_scene_flow", "course_lib.experiments.sceneflow"),
     "08": ("08_path_planning", "course_lib.experiments.path_planning"),
     "09": ("09_object_detection", "course_lib.experiments.detection"),
+    "10": ("10_capstone", "course_lib.experiments.capstone"),
 }
 """Notebook number -> (notebook name, module with ``RUNS`` and ``train_all``)."""
 

@@ -1,10 +1,14 @@
 """Path planning around what the camera sees: occupancy grids (also from a depth map), A*,
 Dijkstra, breadth-first and depth-first search and iterative deepening on grids, RRT, RRT* and
-PRM in a continuous world, smoothing."""
+PRM in a continuous world, smoothing, and planning among moving obstacles (tracks, predicted
+paths)."""
 
 from course_lib.planning.grids import cell_centres, cell_of, grid_from_boxes, inflate
 from course_lib.planning.occupancy import (OccupancyGrid, far_goal, grid_from_depth,
                                            ground_to_image, level_points, seen_in_depth)
+from course_lib.planning.moving import (MovingPlan, Track, advance_along, distance_to_rectangles,
+                                        plan_among, swept_rectangles, track_rectangles,
+                                        update_tracks)
 from course_lib.planning.pipeline import COMPARISON_COLUMNS, DepthPlan, compare_plans, plan_on_depth
 from course_lib.planning.problems import TIMING_COLUMNS, reachable, time_planners, wall_grid
 from course_lib.planning.roadmap import Roadmap, prm, roadmap_path
@@ -16,7 +20,9 @@ from course_lib.planning.search import (HEURISTICS, SearchResult, astar, breadth
                                         distance_map, grid_search, iterative_deepening,
                                         manhattan, octile, path_cost)
 
-__all__ = ["COMPARISON_COLUMNS", "DepthPlan", "HEURISTICS", "OccupancyGrid", "Roadmap",
+__all__ = ["COMPARISON_COLUMNS", "DepthPlan", "MovingPlan", "Track", "advance_along",
+           "distance_to_rectangles", "plan_among", "swept_rectangles", "track_rectangles",
+           "update_tracks", "HEURISTICS", "OccupancyGrid", "Roadmap",
            "SearchResult", "TIMING_COLUMNS", "TreePlan", "astar", "breadth_first", "cell_centres",
            "cell_of", "compare_plans", "consistency_violations", "depth_first", "dijkstra",
            "distance_map", "iterative_deepening",

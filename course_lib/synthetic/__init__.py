@@ -18,4 +18,6 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "scenes": ["indoor_room", "floating_objects", "speed_profile", "SpeedProfile",
                "DrivingRoute"],
     "detection_shapes": ["DETECTION_CLASSES", "detection_scene"],
+    "crossing": ["Crossing", "CrossingCars", "crossing_textures", "LANES", "GOAL_Y",
+                 "ROBOT_SPEED", "TIMING_JITTER", "BASELINE", "CAR_FOOTPRINT"],
 })

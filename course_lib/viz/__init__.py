@@ -16,7 +16,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "images": ["show_images", "show_feature_maps", "plot_confusion_matrix", "to_numpy_image"],
     "training": ["plot_history", "plot_histories"],
     "planning": ["show_grid_search", "show_occupancy", "show_path_on_image", "show_roadmap",
-                 "show_tree", "plot_length_curves", "explore_weighted_astar"],
+                 "show_tree", "plot_length_curves", "explore_weighted_astar", "show_drive_frame", "explore_drive"],
     "detection": ["draw_boxes", "plot_precision_recall", "show_detections", "explore_nms"],
     "sceneflow": ["plot_birds_eye", "plot_point_cloud", "plot_sceneflow_rows"],
     "widgets": ["explore"],

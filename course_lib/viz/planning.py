@@ -17,7 +17,7 @@ from course_lib.planning.search import grid_search
 from course_lib.viz.images import to_numpy_image
 
 __all__ = ["STATE_COLOURS", "show_grid_search", "draw_obstacles", "show_tree", "show_roadmap",
-           "show_occupancy",
+           "show_occupancy", "show_drive_frame", "explore_drive",
            "show_path_on_image", "plot_length_curves", "explore_weighted_astar"]
 
 STATE_COLOURS = {"free": "#ffffff", "unknown": "#b8b8b8", "blocked": "#202020",
@@ -229,4 +229,54 @@ def explore_weighted_astar(grid, start, goal, *, weight: float = 1.0,
     ratio.plot(weights, [run.cost / optimal.cost for run in runs.values()], "s-", color="tab:red")
     ratio.set_ylabel("path cost / optimal", color="tab:red")
     axes[1].axvline(weight, color="0.4", linestyle="--")
+    return fig
+
+
+def show_drive_frame(axis, frame: dict, crates, goal, trajectory=None, title: str = "",
+                     limits=((-12.0, 12.0), (-1.0, 34.0))) -> None:
+    """One recorded frame of a drive among moving cars, from above (world metres, ``Y`` up).
+
+    ``frame`` holds ``blocked`` (the plan's inflated grid) with its world ``bounds``, the
+    ``path`` (K, 2), the robot's ``position``, the true ``cars`` and the ``obstacles`` the
+    planner blocked for them (world rectangles ``(M, 4)``); ``crates (M, 4)`` and ``goal (2,)``
+    are the map, ``trajectory (T, 2)`` the way driven so far."""
+    x0, y0 = frame["bounds"][:2]
+    rows, cols = frame["blocked"].shape
+    cell = (frame["bounds"][2] - x0) / cols
+    shown = np.where(frame["blocked"], 1.0, np.nan)
+    axis.imshow(shown, origin="lower", extent=(x0, x0 + cols * cell, y0, y0 + rows * cell),
+                cmap=ListedColormap([STATE_COLOURS["inflated"]]), alpha=0.45,
+                interpolation="nearest")
+    styles = ((frame["obstacles"], dict(fill=False, edgecolor="tab:orange", linewidth=0.6)),
+              (crates, dict(facecolor="tab:brown")),
+              (frame["cars"], dict(facecolor="tab:red", alpha=0.85)))
+    for rectangles, style in styles:
+        for rx0, ry0, rx1, ry1 in np.asarray(rectangles).reshape(-1, 4):
+            axis.add_patch(Rectangle((rx0, ry0), rx1 - rx0, ry1 - ry0, **style))
+    if trajectory is not None and len(trajectory) > 1:
+        axis.plot(*np.asarray(trajectory).T, color="tab:green", linewidth=1.5)
+    axis.plot(*np.asarray(frame["path"]).T, color="tab:blue", linewidth=1.2)
+    axis.plot(*frame["position"], "o", color="tab:green", markeredgecolor="black", markersize=6)
+    axis.plot(*goal, "*", color="tab:green", markeredgecolor="black", markersize=11)
+    axis.set(xlim=limits[0], ylim=limits[1], aspect="equal")
+    axis.set_title(title, fontsize=8)
+    axis.tick_params(labelsize=7)
+
+
+def explore_drive(frames: list, positions, crates, goal, *, frame: int = 0):
+    """One frame of a recorded drive (:func:`show_drive_frame`) beside the plan's speed so far:
+    ``frames`` and ``positions (T + 1, 2)`` of an episode recorded with ``record=True``; a
+    slider over ``frame`` replays it."""
+    frame = int(np.clip(frame, 0, len(frames) - 1))
+    fig, (axis, speed_axis) = plt.subplots(1, 2, figsize=(9, 5.4), layout="constrained",
+                                           gridspec_kw={"width_ratios": [1, 1.2]})
+    show_drive_frame(axis, frames[frame], crates, goal, np.asarray(positions)[:frame + 1],
+                     title=f"t = {frames[frame]['time']:.2f} s")
+    times = np.array([f["time"] for f in frames])
+    step = times[1] - times[0] if len(times) > 1 else 1.0  # frames are evenly spaced
+    speeds = np.linalg.norm(np.diff(np.asarray(positions), axis=0), axis=1)[:len(times)] / step
+    speed_axis.plot(times, speeds, color="tab:green")
+    speed_axis.axvline(times[frame], color="black", linewidth=0.8)
+    speed_axis.set(xlabel="time (s)", ylabel="robot speed (m/s)", title="speed: 0 while it waits",
+                   ylim=(0, speeds.max() * 1.1 + 0.1))
     return fig
