@@ -11,15 +11,15 @@ What it reuses and what it trains (:data:`RUNS`):
 * notebook 08's occupancy grid from depth and A*, with the moving objects of
   :mod:`course_lib.planning.moving`.
 
-Each frame (:func:`drive_episode`): render the pair, estimate depth, build the occupancy grid,
-then, by planner,
+Each frame (:func:`drive_episode`) a camera planner (:data:`CAMERA_PLANNERS`) renders the pair,
+estimates depth and builds the occupancy grid; then, by planner (:data:`PLANNERS`),
 
 * ``"current depth"``: plan on the grid alone: a car is an obstacle where it is now;
+* ``"detected, not moving"``: the control of ``"estimated motion"``: the same detections and
+  tracks, each blocking only where it was last seen (what the detector adds without motion);
 * ``"estimated motion"``: detect the cars, place each box on the ground with the estimated
   depth (:func:`ground_rectangles`), follow them over frames (stereo over two frames gives each
   car's motion), and block the way each will sweep within ``horizon`` seconds;
-* ``"detected, not moving"``: the control of ``"estimated motion"``: the same detections and
-  tracks, each blocking only where it is now (what the detector adds without the motion);
 * ``"true motion, in view"``: an oracle of perception: the true position and velocity of every
   car that lies in the camera's field of view and range (:func:`in_view`), or did within the
   tracks' ``memory``; what perfect detection, depth and tracking through this camera would
@@ -27,11 +27,9 @@ then, by planner,
 * ``"true motion"``: every car's true position and velocity, seen or not (an oracle of
   everything).
 
-The camera planners plan on the depth map's occupancy grid; all five know the crates from the
-robot's map.
-
-Then move ``speed * step`` metres along the plan, and check, on the true world, whether the
-robot touched a car or a crate on the way.
+The oracles render nothing; all five planners know the crates from the robot's map. Then the
+robot moves ``speed * step`` metres along the plan, and the true world says whether it touched a
+car or a crate on the way.
 """
 
 from __future__ import annotations
@@ -46,17 +44,18 @@ import torch
 from tqdm.auto import tqdm
 
 from course_lib import config
-from course_lib.fingerprint import code_digest, describe, key_of, weights_digest
-from course_lib.io import atomic_write_bytes
 from course_lib.datasets.crossing import CrossingFrames
 from course_lib.experiments import stereo
 from course_lib.experiments.detection import train_detector
+from course_lib.fingerprint import code_digest, describe, key_of, weights_digest
+from course_lib.io import atomic_write_bytes
 from course_lib.models.registry import build
 from course_lib.planning.grids import grid_shape
 from course_lib.planning.moving import (Track, advance_along, distance_to_rectangles, plan_among,
                                         swept_rectangles, track_rectangles, update_tracks)
 from course_lib.planning.occupancy import OccupancyGrid, grid_from_depth
-from course_lib.synthetic.crossing import BASELINE, CAR_FOOTPRINT, Crossing, crossing_textures
+from course_lib.synthetic.crossing import (BASELINE, CAMERA_HEIGHT, CAR_FOOTPRINT, Crossing,
+                                           crossing_textures)
 
 __all__ = ["PLANNERS", "CAMERA_PLANNERS", "RUNS", "DETECTOR_RUN", "EPISODE_SEED", "LEVEL_POSE",
            "CapstoneSettings", "settings", "detector_sets", "build_car_detector",
@@ -74,8 +73,8 @@ DETECTOR_RUN = "det10-faster"
 RUNS = ("costvolumestereo", DETECTOR_RUN)
 """Checkpoint names: notebook 05's CostVolumeStereo (reused), and the crossing's detector."""
 EPISODE_SEED = 0  # episode e is Crossing(EPISODE_SEED + e); the detector's frames use seeds >= 1e6
-LEVEL_POSE = {"rotation": torch.eye(3), "height": 1.5}
-"""The camera looks level along ``+Y`` from 1.5 m (``CAMERA_HEIGHT``): camera = level frame."""
+LEVEL_POSE = {"rotation": torch.eye(3), "height": CAMERA_HEIGHT}
+"""The camera looks level along ``+Y`` from ``CAMERA_HEIGHT`` (1.5 m): camera = level frame."""
 
 
 @dataclass(frozen=True)
