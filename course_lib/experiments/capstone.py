@@ -102,14 +102,18 @@ class CapstoneSettings:
     memory: float = 1.0  # seconds a track (or a car the oracle saw) coasts unseen
     batch_size: int = 4
     seeds: tuple[int, int, int] = (0, 1, 2)  # the detector's training, validation, test frames
-    anchor_sizes: tuple[int, ...] = (16, 32, 64, 128)
+    anchor_sizes: tuple[int, ...] = (16, 32, 64, 128)  # pixels, at a width of 192
     aspect_ratios: tuple[float, ...] = (0.25, 0.5, 1.0)  # heights / widths: cars seen side-on
 
 
 def settings() -> CapstoneSettings:
-    """The active preset's settings (class: 50 episodes at 128 x 192, notebook 05's size)."""
+    """The active preset's settings (class: 50 episodes at 128 x 192, notebook 05's size). The
+    anchors are 16-128 px at a width of 192 and grow with the frames (a car is as many pixels
+    wide as the frame is, relative to 192)."""
+    size = stereo.settings().size
     return CapstoneSettings(
-        size=stereo.settings().size,
+        size=size,
+        anchor_sizes=tuple(round(side * size[1] / 192) for side in (16, 32, 64, 128)),
         n_train=config.choose(tiny=8, class_=1200, full=8000),
         n_val=config.choose(tiny=4, class_=48, full=400),
         n_test=config.choose(tiny=4, class_=120, full=1000),
