@@ -158,7 +158,7 @@ def test_motion_predicted_from_true_stereo_frames_matches_the_worlds_motion(atla
             boxes, cars = car_boxes(view)
             inside = (boxes[:, 0] > 1) & (boxes[:, 2] < 143)  # whole cars: their length is seen
             tracks = update_tracks(tracks, capstone.ground_rectangles(
-                boxes[inside], view.depth.float(), camera, (0.0, 0.0), 144), t)
+                boxes[inside], view.depth.float(), camera, (0.0, 0.0)), t)
         now = start + 2 * step
         for track in (track for track in tracks if len(track.times) == 3):
             car = int(np.argmin(np.linalg.norm(crossing.cars.centres(now) - track.centre, axis=1)))

@@ -57,7 +57,8 @@ from course_lib.planning.occupancy import OccupancyGrid, grid_from_depth
 from course_lib.synthetic.crossing import (BASELINE, CAMERA_HEIGHT, CAR_FOOTPRINT, Crossing,
                                            crossing_textures)
 
-__all__ = ["PLANNERS", "CAMERA_PLANNERS", "RUNS", "DETECTOR_RUN", "EPISODE_SEED", "LEVEL_POSE",
+__all__ = ["PLANNERS", "CAMERA_PLANNERS", "TRACKING_PLANNERS", "RUNS", "DETECTOR_RUN",
+           "EPISODE_SEED", "LEVEL_POSE",
            "CapstoneSettings", "settings", "detector_sets", "build_car_detector",
            "train_car_detector", "stereo_net", "train_all", "estimate_depth", "box_range",
            "ground_rectangles", "detect_cars", "in_view", "Episode", "drive_episode",
@@ -69,6 +70,8 @@ PLANNERS = ("current depth", "detected, not moving", "estimated motion", "true m
 CAMERA_PLANNERS = PLANNERS[:3]
 """The planners that see through the stereo camera; the two oracles plan on the map and the
 true cars, without a picture."""
+TRACKING_PLANNERS = PLANNERS[1:3]
+"""The camera planners that detect and track the cars."""
 DETECTOR_RUN = "det10-faster"
 RUNS = ("costvolumestereo", DETECTOR_RUN)
 """Checkpoint names: notebook 05's CostVolumeStereo (reused), and the crossing's detector."""
@@ -182,8 +185,7 @@ def box_range(depth: torch.Tensor, box, valid: torch.Tensor | None = None) -> fl
     return float(torch.quantile(values.reshape(-1).double(), 0.25)) if values.numel() else math.nan
 
 
-def ground_rectangles(boxes: torch.Tensor, depth: torch.Tensor, camera, position,
-                      width: int) -> np.ndarray:
+def ground_rectangles(boxes: torch.Tensor, depth: torch.Tensor, camera, position) -> np.ndarray:
     """World ground rectangles ``(N, 4)`` of detected car boxes ``(N, 4)`` xyxy.
 
     Each box's range ``Z`` (to the car's near side) is its :func:`box_range`; its far side is
@@ -195,7 +197,7 @@ def ground_rectangles(boxes: torch.Tensor, depth: torch.Tensor, camera, position
     allow (a car seen end on, or half hidden) is the near face alone. The robot at
     ``position`` looks along ``+Y``.
     """
-    rectangles = []
+    rectangles, width = [], depth.shape[-1]
     length, car_depth = 2 * CAR_FOOTPRINT[0], 2 * CAR_FOOTPRINT[1]
     for box in boxes.tolist():
         x0, _, x1, _ = box
@@ -257,7 +259,7 @@ def _car_obstacles(planner: str, crossing: Crossing, tracks: list[Track], last_s
     """World rectangles that ``planner`` blocks for the moving cars at time ``t``."""
     if planner == "current depth":
         return np.zeros((0, 4))
-    if planner in ("detected, not moving", "estimated motion"):
+    if planner in TRACKING_PLANNERS:
         return track_rectangles(tracks, t, chosen.horizon, chosen.step,
                                 moving=planner == "estimated motion")
     cars = crossing.cars
@@ -309,13 +311,13 @@ def drive_episode(seed: int, planner: str, net: torch.nn.Module | None,
         else:  # the oracles: nothing seen, the map and the true cars only
             empty = np.zeros(grid_shape(bounds, chosen.cell), dtype=bool)
             grid = OccupancyGrid(empty, empty, bounds, chosen.cell)
-        if planner in ("detected, not moving", "estimated motion"):
+        if planner in TRACKING_PLANNERS:
             boxes = detect_cars(detector, left.image, chosen.score_threshold)
-            tracks = update_tracks(tracks, ground_rectangles(boxes, depth, crossing.camera,
-                                                             position, chosen.size[1]),
-                                   t, chosen.gate, memory=chosen.memory)
-        seen = in_view(crossing, position, crossing.cars.footprints(t), chosen.max_range)
-        last_seen[seen] = t
+            rectangles = ground_rectangles(boxes, depth, crossing.camera, position)
+            tracks = update_tracks(tracks, rectangles, t, chosen.gate, memory=chosen.memory)
+        if planner == "true motion, in view":
+            seen = in_view(crossing, position, crossing.cars.footprints(t), chosen.max_range)
+            last_seen[seen] = t
         cars = _car_obstacles(planner, crossing, tracks, last_seen, t, chosen)
         obstacles = np.vstack([crossing.crates, cars])  # the crates are on the robot's map
         plan = plan_among(grid, crossing.goal - position, obstacles - np.tile(position, 2),

@@ -1,8 +1,9 @@
 """The pretraining tasks of notebook 04's transfer-learning section, and the encoder file.
 
 The depth report's encoders start from ImageNet (ImageNet-5K for its UNet and FPN): a ResNet
-trained to classify photos, whose convolutions are then reused for depth. With no download allowed, the course
-pretrains the same ResNet-18 on one of two tasks it can generate in any quantity:
+trained to classify photos, whose convolutions are then reused for depth. With no download
+allowed, the course pretrains the same ResNet-18 on one of two tasks it can generate in any
+quantity:
 
 * ``"rooms"``: depth itself, on many more rendered rooms than the depth task has, at half the
   resolution (a quarter of the pixels per room): the same kind of images, cheaper labels;
