@@ -132,8 +132,12 @@ def detector_sets(chosen: CapstoneSettings) -> tuple[CrossingFrames, ...]:
 
 
 def build_car_detector(chosen: CapstoneSettings) -> torch.nn.Module:
-    """Faster R-CNN for one class (car), with the settings' anchors; seeded weights."""
-    return build("Faster R-CNN", seed=0, num_classes=len(CrossingFrames.classes),
+    """Faster R-CNN for one class (car), with the settings' anchors, built right after
+    ``config.seed_everything(0)`` as notebook 09's detectors are: the proposals the training
+    samples come from the global generator, so the run must not depend on what ran before it in
+    the process (notebook 05's CostVolumeStereo, trained first from an empty data root)."""
+    config.seed_everything(0)
+    return build("Faster R-CNN", num_classes=len(CrossingFrames.classes),
                  anchor_sizes=chosen.anchor_sizes, aspect_ratios=chosen.aspect_ratios)
 
 
